@@ -134,18 +134,20 @@ def check_bag(bag, max_steps: int) -> Completeness:
 
 
 # ------------------------------------------------------------------- sfc run's other faults
-def prepare_run_output(bag: str) -> str:
-    """Before a run: the bag directory must not exist; its parent and the log directory
-    ``<bag>.logs`` are created. Returns the log directory. FileExistsError, or OutputError (one
-    line naming the path: read-only, full, a file in the way)."""
+def prepare_run_output(bag: str, record: bool = True) -> str:
+    """Before a run: the bag directory must not exist (unless ``record`` is false: no bag is
+    written there); its parent and the log directory ``<bag>.logs`` are created. Returns the log
+    directory. FileExistsError, or OutputError (one line naming the path: read-only, full, a file
+    in the way)."""
     import os
 
     from sfc_contract.outputs import OutputError, check_new_file
 
-    if os.path.lexists(bag):
+    if record and os.path.lexists(bag):
         raise FileExistsError(f"{bag} exists: choose another --out")
     log_dir = bag + ".logs"
-    check_new_file(bag)                      # the parent: a writable directory
+    if record:
+        check_new_file(bag)                  # the parent: a writable directory
     try:
         os.makedirs(log_dir, exist_ok=True)
     except OSError as exc:

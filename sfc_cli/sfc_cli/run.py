@@ -85,7 +85,7 @@ def run_closed_loop(args) -> dict:
         params["plant"]["lockstep_timeout_s"] = max(scenario.lockstep_timeout_s, OPEN_LOOP_LOCKSTEP_TIMEOUT_S)
     if getattr(args, "live", False):   # the bridge subscribes to the outlet too: wait for all three
         params["plant"]["startup_min_outlet_subscribers"] += 1
-    log_dir = completeness.prepare_run_output(args.out)     # exists / read-only: before any node
+    log_dir = completeness.prepare_run_output(args.out, args.record)   # exists / read-only: before any node
     # command authority (docs/authority.md): a fresh key per run (mode 0600) in the run's log
     # directory, held by the plant and the one controller it accepts
     controller = "open_loop" if open_loop else "mpc"
@@ -165,6 +165,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true")
 
 
+def no_record_summary(result: dict, scenario: Scenario) -> str:
+    """What ``sfc run --no-record`` prints at the end: the steps run, no bag, no KPIs."""
+    return (f"sfc run: steps 0..{scenario.max_steps} ({scenario.warmup_steps} warm-up, "
+            f"{scenario.control_steps} control) in {result['wall_s']:.1f} s wall; no bag "
+            f"(--no-record), so no KPIs; logs in {result['logs']}")
+
+
 def default_out(prefix: str) -> str:
     return str(paths.runs_dir() / f"{prefix}_{time.strftime('%Y%m%d-%H%M%S')}")
 
@@ -191,6 +198,9 @@ def main(argv: list[str] | None = None) -> int:
     args.out = args.out or default_out(f"{scenario.name}_{args.model}{'_open_loop' if args.open_loop else ''}")
     try:
         result = run_closed_loop(args)
+        if not args.record:      # no bag: nothing to check or analyse
+            print(no_record_summary(result, scenario))
+            return 0
         # every control step's messages in the bag (sfc_cli.completeness), else exit 3
         check = completeness.check_bag(result["bag"], scenario.max_steps) if args.record else None
         if check is not None and not check.complete and not args.allow_incomplete:
