@@ -139,7 +139,7 @@ def _run(node_factory, name_for_errors: str, args=None, executor=None, *, signal
     ex = None
     rc = 0
     problem = params_file_problem(sys.argv if args is None else args)
-    if problem is not None:      # read strictly before rcl does (it takes duplicates, empty files)
+    if problem is not None:      # read before rcl does (it takes duplicates, empty files)
         print(f"{name_for_errors}: {problem}", file=sys.stderr)
         return 2
     try:
@@ -195,9 +195,11 @@ def _run(node_factory, name_for_errors: str, args=None, executor=None, *, signal
 
 def params_file_problem(argv) -> Optional[str]:
     """Why one of the ``--params-file`` files of ``argv`` (after ``--ros-args``) cannot be read
-    strictly (sfc_contract.yamlio: missing, malformed, a duplicate key, empty, not a mapping), or
-    None."""
-    from sfc_contract.yamlio import load_yaml
+    (sfc_contract.yamlio.load_parameter_file: missing, malformed, an alias, a duplicate key,
+    empty, not a mapping), or None. Every file rcl accepts but for a duplicate key or emptiness
+    passes: launch_ros' temporary files with their ``!!python/tuple`` lists, other tags, several
+    documents."""
+    from sfc_contract.yamlio import load_parameter_file
 
     argv = [str(a) for a in (argv or [])]
     files = []
@@ -211,11 +213,9 @@ def params_file_problem(argv) -> Optional[str]:
             files.append(argv[i + 1])
     for f in files:
         try:
-            doc = load_yaml(f, what="parameter file")
+            load_parameter_file(f)
         except ValueError as exc:
             return str(exc)
-        if not isinstance(doc, dict):
-            return f"parameter file {f}: expected a mapping of node names, got {type(doc).__name__}"
     return None
 
 
