@@ -55,23 +55,29 @@ def _node_names(domain: int, timeout: float, wanted: str) -> set[str]:
     return set(filter(None, out.stdout.strip().split(",")))
 
 
+#: what keeps a node running until the test stops it, however long discovery takes on a loaded
+#: machine: the replay waits for subscribers to its topics before it plays (none come here; at
+#: its recorded pace the 3 s reference bag could otherwise end before the probe sees the node),
+#: and so do the demo and rogue publishers (by default they give up after 20 s, exit 3)
 PARAMS = {
     "recorder_node": lambda tmp: {"output_dir": f"{tmp}/bag"},
-    "replay_node": lambda tmp: {"bag": f"{ROOT}/bags/reference"},
+    "replay_node": lambda tmp: {"bag": f"{ROOT}/bags/reference", "wait_for_subscribers_s": 3600.0},
 }
+ARGS = {"demo_publisher": ["--wait-timeout-s", "3600"], "rogue_publisher": ["--wait-timeout-s", "3600"]}
 NODE_NAMES = {"plant_node": "sfc_plant", "estimator_node": "sfc_estimator", "mpc_node": "sfc_mpc_node",
               "open_loop_node": "sfc_open_loop",
               "recorder_node": "sfc_recorder", "replay_node": "sfc_replay", "responder": "sfc_responder",
               "demo_publisher": "sfc_demo_publisher", "rogue_publisher": "sfc_rogue"}
-#: exit code on SIGINT: a node stops (0); the demo and rogue publishers had not finished publishing (130)
+#: exit code on SIGINT: a node stops (0); the demo and rogue publishers had not finished (130)
 SIGINT_CODE = {"demo_publisher": 130, "rogue_publisher": 130}
 
 
 @pytest.mark.parametrize("pkg,exe", NODES)
 def test_installed_executable_starts_and_stops_cleanly(ros_available, ros_domain, tmp_path, pkg, exe):
     with Graph(ros_domain, str(tmp_path / "logs")) as graph:
-        node = graph.start(exe, pkg, exe, PARAMS.get(exe, lambda tmp: {})(str(tmp_path)))
-        names = _node_names(ros_domain, 30.0, NODE_NAMES[exe])
+        node = graph.start(exe, pkg, exe, PARAMS.get(exe, lambda tmp: {})(str(tmp_path)),
+                           args=ARGS.get(exe, ()))
+        names = _node_names(ros_domain, 120.0, NODE_NAMES[exe])
         assert node.alive(), f"{exe} exited early: {node.tail()}"
         assert NODE_NAMES[exe] in names, f"{exe} not discovered on the graph (saw {names})"
         time.sleep(0.5)
