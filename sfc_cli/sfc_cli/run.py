@@ -18,7 +18,7 @@ import sys
 import time
 
 from sfc_bags.reader import BagError
-from sfc_cli import completeness
+from sfc_cli import completeness, two_hosts
 from sfc_contract import paths
 from sfc_contract.authority import fresh_key_file
 from sfc_contract.outputs import OutputError
@@ -94,14 +94,16 @@ def run_closed_loop(args) -> dict:
         fresh_key_file(os.path.join(log_dir, "authority.key"))
     params["plant"]["authority_controller"] = CONTROLLER_NODES[controller]
     t0 = time.monotonic()
+    hosts, faults = two_hosts.open_from_args(args)    # --two-hosts: two network namespaces
 
     def start(graph, name):
         pkg, exe, cfg = NODES[name]
         return graph.start(name, pkg, exe, params[name],
                            params_files=[str(paths.bringup_file("config", cfg))],
-                           hold_signals=True)    # a signal during its start-up waits for it
+                           hold_signals=True,    # a signal during its start-up waits for it
+                           **(hosts.placement(name) if hosts else {}))
 
-    with Graph(args.domain_id, log_dir) as graph:
+    with two_hosts.closing(hosts), Graph(args.domain_id, log_dir) as graph:
         if getattr(args, "live", False):
             from sfc_foxglove.process import start_bridge
 
@@ -115,13 +117,17 @@ def run_closed_loop(args) -> dict:
         if args.record:
             # the MPC publishes its diagnostics topic once its NLP is built; the recorder must be on
             # it before step 0 (the plant itself waits for the outlet subscribers)
-            wait_for_subscribers(args.domain_id, {"/sfc/mpc/diagnostics": 1}, timeout_s=120.0)
+            (hosts.wait_for_subscribers if hosts else wait_for_subscribers)(
+                args.domain_id, {"/sfc/mpc/diagnostics": 1}, timeout_s=120.0)
         plant = start(graph, "plant")
+        t_plant = time.monotonic()
         deadline = t0 + args.timeout
         last_report = t0
         while plant.alive():
             if time.monotonic() > deadline:
                 raise TimeoutError(f"closed loop did not finish in {args.timeout} s; logs in {log_dir}")
+            if faults:
+                faults.tick(hosts, time.monotonic() - t_plant)
             for node in graph.nodes:
                 if node is not plant and not node.alive():
                     raise completeness.node_failure(node)     # the recorder's disk full: exit 2
@@ -162,6 +168,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--open-loop", action="store_true",
                         help="open_loop_node instead of mpc_node: the MPC problem solved once over the run, the "
                              "plan applied blindly (the paper's open loop)")
+    two_hosts.add_arguments(parser)
     parser.add_argument("--quiet", action="store_true")
 
 

@@ -195,8 +195,14 @@ class Graph:
 
     def start(self, name: str, package: str, exe: str, params: Mapping[str, object] = (),
               params_files: Sequence[str] = (), args: Sequence[str] = (),
-              env: Optional[Mapping[str, str]] = None, hold_signals: bool = False) -> NodeProcess:
+              env: Optional[Mapping[str, str]] = None, hold_signals: bool = False,
+              prefix: Sequence[str] = ()) -> NodeProcess:
         """Start ``package/exe`` with its parameters (files first, then single values).
+
+        env            variables on top of :func:`ros_env` (e.g. another discovery range)
+        prefix         a command the node's command line is handed to, e.g.
+                       ``["ip", "netns", "exec", NS]`` (it must exec the node in its own process, so
+                       that the signals reach the node; sfc_cli.two_hosts)
 
         hold_signals   start the process with SIGINT and SIGTERM blocked: a signal that comes
                        before the node's own handling is ready (Python start-up, the entry
@@ -207,7 +213,7 @@ class Graph:
         """
         os.makedirs(self.log_dir, exist_ok=True)
         log_path = os.path.join(self.log_dir, f"{name}.log")
-        cmd = command(package, exe, params, params_files, args)
+        cmd = [*prefix, *command(package, exe, params, params_files, args)]
         with open(log_path, "w") as log:
             popen = subprocess.Popen(cmd, env=ros_env(self.domain_id, **dict(env or {})),
                                      stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
@@ -257,16 +263,19 @@ def _block_stop_signals() -> None:
     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
 
 
-def wait_for_subscribers(domain_id: int, wanted: Mapping[str, int], timeout_s: float) -> dict:
+def wait_for_subscribers(domain_id: int, wanted: Mapping[str, int], timeout_s: float,
+                         discovery_range: str = "LOCALHOST") -> dict:
     """Block until each topic has at least the wanted number of subscribers on ``domain_id``.
 
     Used before the plant starts, so that the recorder is subscribed to topics whose publishers
     already exist (e.g. /sfc/mpc/diagnostics) and no message of a short run is lost to discovery.
     Returns the last counts; raises TimeoutError naming the topics still short.
+    ``discovery_range``: ROS_AUTOMATIC_DISCOVERY_RANGE of the probe (SUBNET for a probe in one of
+    sfc_cli.two_hosts' namespaces).
     """
     # discovery on this host (read when the context starts); the domain is the context's own, so
     # this process's environment keeps its ROS_DOMAIN_ID
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = discovery_range
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
     import rclpy
     from rclpy.context import Context
