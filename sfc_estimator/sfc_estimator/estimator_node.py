@@ -21,7 +21,6 @@ Parameters: :class:`sfc_estimator.narx.EstimatorConfig` (sfc_bringup/config/esti
 from __future__ import annotations
 
 import sys
-import time
 
 from sfc_ros.startup import guard_imports, quiet_exit
 
@@ -32,6 +31,7 @@ try:
     from rclpy.event_handler import PublisherEventCallbacks
     from rclpy.node import Node
 
+    from sfc_estimator.gate import StateGate
     from sfc_estimator.narx import INPUT_NAMES, OUTPUT_NAMES, EstimatorConfig
     from sfc_interfaces.msg import FeedCondition, FlowSetpoint, NarxState, OutletMeasurement
     from sfc_ros import topics
@@ -53,19 +53,15 @@ TOPIC_DIAGNOSTICS = topics.DIAGNOSTICS
 
 
 class EstimatorNode(Node):
-    """See the module docstring."""
+    """See the module docstring. The release rule is :class:`sfc_estimator.gate.StateGate`'s; this
+    node turns messages into its events and its releases into messages, and runs its wait."""
 
     def __init__(self, **kwargs):
         super().__init__("sfc_estimator", **kwargs)
         self.config = cfg = declare_config(self, EstimatorConfig)
-        self.p_wait = cfg.input_wait_timeout_s
-        self.p_wait_feed = cfg.wait_for_feed_each_sample
         self.p_input_topic = cfg.applied_input_topic
-        self.core = cfg.estimator()
-        self.published = 0
-        self.ignored_reasons = 0
-        self._pending_step = None
-        self._pending_since = None
+        self.gate = StateGate(cfg)
+        self.core = self.gate.core
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_state = None
         # a subscriber that (re)joins gets the latest state at once: after a stall longer than
@@ -78,82 +74,48 @@ class EstimatorNode(Node):
         self.create_subscription(OutletMeasurement, TOPIC_OUTLET, self._on_outlet, QOS_DEPTH10)
         self.create_subscription(FlowSetpoint, self.p_input_topic, self._on_input, QOS_LATCHED10)
         self.create_subscription(FeedCondition, TOPIC_FEED, self._on_feed, QOS_LATCHED10)
-        self._timer = self.create_timer(max(self.p_wait, 1e-3), self._on_wait_timeout,
+        self._timer = self.create_timer(max(cfg.input_wait_timeout_s, 1e-3), self._on_wait_timeout,
                                         clock=self._steady)
         self._timer.cancel()
         self.get_logger().info(f"estimator ready: lag {cfg.lag}, sample {cfg.sample_time_s:g} s, inputs "
                                f"from {self.p_input_topic}, psd smoothing "
                                f"{'off' if cfg.psd_smoothing_alpha == 0 else cfg.psd_smoothing_alpha}")
 
+    @property
+    def published(self) -> int:
+        return self.gate.released
+
     # ------------------------------------------------------------- callbacks
     def _on_feed(self, msg: FeedCondition):
-        reason = self.core.add_feed(from_time_msg(msg.header.stamp), msg.w_cryst)
-        if reason is not None:
-            self._warn("feed refused: " + reason)
-        self._try_publish()
+        self._handle(self.gate.on_feed(from_time_msg(msg.header.stamp), msg.w_cryst))
 
     def _on_input(self, msg: FlowSetpoint):
-        reason = self.core.add_applied_input(msg.step, msg.q_pm_m3s, msg.q_air_m3s, msg.q_tm_m3s)
-        if reason is not None:
-            self._warn("input refused: " + reason)
-        self._try_publish()
+        self._handle(self.gate.on_input(msg.step, msg.q_pm_m3s, msg.q_air_m3s, msg.q_tm_m3s))
 
     def _on_outlet(self, msg: OutletMeasurement):
         y = (msg.t_pm_k, msg.t_tm_k, msg.c_pm_kgkg, msg.d10_m, msg.d50_m, msg.d90_m)
-        if self._pending_step is not None:
-            # a newer sample arrived before the inputs of the pending one: publish what we have
-            self._publish_state(forced=True)
-        rej = self.core.add_measurement(msg.step, from_time_msg(msg.header.stamp), y,
-                                        msg.particle_count)
-        if rej is not None and not rej.breaks_history:
-            self.ignored_reasons += 1
-            self._warn(rej.reason)
-            return
-        if rej is not None:
-            self._warn(rej.reason)
-            self._pending_step = msg.step
-            self._publish_state(forced=True)
-            return
-        self._pending_step = msg.step
-        self._pending_since = time.monotonic()
-        if not self._try_publish():
-            self._timer.reset()
+        self._handle(self.gate.on_outlet(msg.step, from_time_msg(msg.header.stamp), y, msg.particle_count))
 
     def _on_wait_timeout(self):
         self._timer.cancel()
-        if self._pending_step is not None:
-            self._publish_state(forced=True)
+        self._handle(self.gate.on_wait_timeout())
 
     def _on_state_matched(self, info) -> None:
         if info.current_count_change > 0 and self._last_state is not None:
             self.pub_state.publish(self._last_state)
 
     # ---------------------------------------------------------------- output
-    def _inputs_ready(self) -> bool:
-        core = self.core
-        k = core.newest_step
-        if k is None:
-            return False
-        if k >= 1 and not core.has_input(k - 1):
-            return False
-        if self.p_wait_feed:
-            tf = core.newest_feed_time()
-            if tf is None or tf < core.newest_t_s - core.time_tol_s:
-                return False
-        return True
+    def _handle(self, out) -> None:
+        for text in out.warnings:
+            self.get_logger().warn(text)
+        if out.states:
+            self._timer.cancel()
+        for rel in out.states:
+            self._publish_state(rel.state, rel.reason)
+        if out.wait:
+            self._timer.reset()
 
-    def _try_publish(self) -> bool:
-        if self._pending_step is None or not self._inputs_ready():
-            return False
-        self._publish_state(forced=False)
-        return True
-
-    def _publish_state(self, forced: bool):
-        self._timer.cancel()
-        self._pending_step = None
-        st = self.core.state()
-        if st is None:
-            return
+    def _publish_state(self, st, reason: str):
         m = NarxState()
         m.header.stamp = to_time_msg(st.t_s)
         m.header.frame_id = "sfc_outlet"
@@ -165,14 +127,9 @@ class EstimatorNode(Node):
         m.u_history = st.u_history.reshape(-1).tolist()
         m.w_cryst = float(st.w_cryst)
         m.valid = bool(st.valid)
-        reason = st.reason
-        if forced and not st.valid and not self._inputs_ready():
-            reason = (reason + "; " if reason else "") + (
-                f"published after waiting {self.p_wait:g} s for inputs/feed")
         m.reason = reason
         self.pub_state.publish(m)
         self._last_state = m
-        self.published += 1
         self._publish_diag(st.valid, reason, st.step)
 
     def _publish_diag(self, valid: bool, reason: str, step: int):
@@ -188,9 +145,6 @@ class EstimatorNode(Node):
         da.header.stamp = to_time_msg(self.core.newest_t_s or 0.0)
         da.status = [s]
         self.pub_diag.publish(da)
-
-    def _warn(self, text: str):
-        self.get_logger().warn(text)
 
 
 def main(args=None):

@@ -22,7 +22,6 @@ force_failure may be set at run time (fault injection). use_sim_time defaults to
 """
 from __future__ import annotations
 
-import math
 import sys
 import time
 
@@ -34,12 +33,10 @@ try:
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
-    from sfc_contract import narx
-    from sfc_contract.units import m3s_to_ml_min
     from sfc_interfaces.msg import FeedCondition, FlowSetpoint, MpcDiagnostics, NarxState
-    from sfc_mpc_node.mpc import MpcConfig, MpcController, MultiStageMpc
+    from sfc_mpc_node.answer import StateAnswerer
+    from sfc_mpc_node.mpc import MpcConfig
     from sfc_mpc_node.node_config import MpcNodeConfig
-    from sfc_mpc_node.surrogate import load_artifact
     from sfc_ros import topics
     from sfc_ros.authority import setpoint_signer, sign_setpoint
     from sfc_ros.params import declare_config
@@ -60,39 +57,33 @@ TOPIC_DIAG = topics.MPC_DIAGNOSTICS
 
 
 class MpcNode(Node):
-    """See the module docstring."""
+    """See the module docstring. What is answered and how is
+    :class:`sfc_mpc_node.answer.StateAnswerer`'s; this node turns messages into its calls and its
+    answers into signed messages."""
 
     def __init__(self, **kwargs):
         super().__init__("sfc_mpc_node", **kwargs)
         self.node_cfg = declare_config(self, MpcNodeConfig)
         self.cfg = declare_config(self, MpcConfig)
-        kind, path = self.node_cfg.model_kind, self.node_cfg.artifact_path()
-        art = load_artifact(path)
-        if art.kind != kind:
-            raise ValueError(f"model_path {path} holds a {art.kind!r} artifact, "
-                             f"model_kind is {kind!r}")
-        self.w_source = self.node_cfg.w_cryst_source
-        self.kind = kind
         # every setpoint is signed (fallbacks too); a bad key file fails here, before the NLP is built
         self.signer = setpoint_signer(self, self.node_cfg.authority_key_file)
         t0 = time.perf_counter()
-        self.mpc = MultiStageMpc.from_artifact(art, self.cfg)
-        self.ctrl = MpcController(self.mpc)
-        self.ctrl.force_failure = self.node_cfg.force_failure
+        self.answerer = StateAnswerer.build(self.cfg, self.node_cfg)
+        self.mpc, self.ctrl, self.kind = self.answerer.mpc, self.answerer.ctrl, self.answerer.kind
         self.add_on_set_parameters_callback(self._on_params)
-        self.feed_w = None
-        self.n_solves = 0
         self.pub_sp = self.create_publisher(FlowSetpoint, TOPIC_SETPOINT, QOS_SETPOINT_PUB)
         self.pub_diag = self.create_publisher(MpcDiagnostics, TOPIC_DIAG, QOS_DIAG_PUB)
-        self.stale_skipped = 0
-        self._answered = None              # (step, stamp) of the last state answered
         self._state_sub = self.create_subscription(NarxState, TOPIC_STATE, self._on_state, QOS_STATE)
         self.create_subscription(FeedCondition, TOPIC_FEED, self._on_feed, QOS_LATCHED)
         self.get_logger().info(
-            f"mpc ready: {kind} model {path}, {self.mpc.n_branches} scenario(s), horizon "
-            f"{self.cfg.horizon}, {self.mpc.n_variables} variables, solver {self.cfg.solver} "
-            f"({self.cfg.shooting} shooting, {self.cfg.hessian} Hessian), built in "
+            f"mpc ready: {self.kind} model {self.node_cfg.artifact_path()}, {self.mpc.n_branches} "
+            f"scenario(s), horizon {self.cfg.horizon}, {self.mpc.n_variables} variables, solver "
+            f"{self.cfg.solver} ({self.cfg.shooting} shooting, {self.cfg.hessian} Hessian), built in "
             f"{time.perf_counter() - t0:.2f} s")
+
+    @property
+    def n_solves(self) -> int:
+        return self.answerer.n_solves
 
     # ------------------------------------------------------------------------------------------
     def _on_params(self, params):
@@ -102,89 +93,48 @@ class MpcNode(Node):
         return SetParametersResult(successful=True)
 
     def _on_feed(self, msg: FeedCondition):
-        if math.isfinite(msg.w_cryst):
-            self.feed_w = float(msg.w_cryst)
+        self.answerer.on_feed(msg.w_cryst)
 
-    def _newest_state(self, msg: NarxState):
-        """The state to answer: after a stall (the node stopped, a long solve) several states may
-        be queued, and answering a stale one costs the plant a miss, so take what else is queued
-        and keep the newest (highest step); a repeat of the state answered last (the estimator
-        republishes its latest state to a subscriber that joins again) is skipped (None)."""
-        newest, skipped = msg, []
+    @staticmethod
+    def _key(msg: NarxState):
+        return (int(msg.step), msg.header.stamp.sec, msg.header.stamp.nanosec)
+
+    def _on_state(self, msg: NarxState):
+        # after a stall (the node stopped, a long solve) several states may be queued, and
+        # answering a stale one costs the plant a miss: take what else is queued, answer the newest
+        queued = [msg]
         handle = self._state_sub.handle
         with handle:
             while (got := handle.take_message(NarxState, False)) is not None:
-                older, newest = (newest, got[0]) if got[0].step >= newest.step else (got[0], newest)
-                skipped.append(older.step)
-        key = (int(newest.step), newest.header.stamp.sec, newest.header.stamp.nanosec)
-        if key == self._answered:
-            skipped.append(newest.step)
-            newest = None
-        if skipped:
-            self.stale_skipped += len(skipped)
-            self.get_logger().warn(
-                f"skipped {len(skipped)} stale NarxState(s) (steps {sorted(skipped)}): "
-                + (f"answering the newest, step {newest.step}" if newest is not None
-                   else "already answered"))
-        return newest
-
-    def _on_state(self, msg: NarxState):
-        msg = self._newest_state(msg)
-        if msg is None:
+                queued.append(got[0])
+        chosen, _skipped, line = self.answerer.pick([(int(m.step), self._key(m)) for m in queued])
+        if line:
+            self.get_logger().warn(line)
+        if chosen is None:
             return
-        self._answered = (int(msg.step), msg.header.stamp.sec, msg.header.stamp.nanosec)
-        try:
-            st = narx.NarxState.from_flat(msg.y_history, msg.u_history, msg.w_cryst,
-                                          list(msg.output_names), list(msg.input_names),
-                                          lag=msg.lag, step=msg.step, valid=msg.valid,
-                                          reason=msg.reason)
-            if self.w_source == "feed" and self.feed_w is not None:
-                st.w_cryst = self.feed_w
-            elif not math.isfinite(st.w_cryst) and self.feed_w is not None:
-                st.w_cryst = self.feed_w
-        except ValueError as exc:
-            st = None
-            self.get_logger().warn(f"bad NarxState at step {msg.step}: {exc}")
-        dec = self.ctrl.step(st, step=msg.step)
-        if st is None:
-            dec.fallback_reason = "malformed NarxState"
-        self.n_solves += 1
-        self._publish(msg, dec)
+        msg = queued[chosen]
+        ans = self.answerer.answer(self._key(msg), step=msg.step, y_history=msg.y_history,
+                                   u_history=msg.u_history, w_cryst=msg.w_cryst,
+                                   output_names=msg.output_names, input_names=msg.input_names,
+                                   lag=msg.lag, valid=msg.valid, reason=msg.reason)
+        self._publish(msg, ans)
 
-    def _publish(self, msg: NarxState, dec):
-        q = self.ctrl.clip(dec.q_m3s)          # clip again: never out of bounds, never NaN
+    def _publish(self, msg: NarxState, ans):
         sp = FlowSetpoint()
         sp.header.stamp = msg.header.stamp
         sp.header.frame_id = "sfc_mpc"
-        sp.step = int(msg.step)
-        sp.q_pm_m3s, sp.q_tm_m3s, sp.q_air_m3s = float(q[0]), float(q[1]), float(q[2])
-        sp.source = FlowSetpoint.SOURCE_FALLBACK if dec.fallback else FlowSetpoint.SOURCE_MPC
+        sp.step = int(ans.step)
+        sp.q_pm_m3s, sp.q_air_m3s, sp.q_tm_m3s = ans.q_pm_m3s, ans.q_air_m3s, ans.q_tm_m3s
+        sp.source = FlowSetpoint.SOURCE_FALLBACK if ans.source == "fallback" else FlowSetpoint.SOURCE_MPC
         self.pub_sp.publish(sign_setpoint(sp, self.signer))
         dm = MpcDiagnostics()
         dm.header.stamp = msg.header.stamp
         dm.header.frame_id = "sfc_mpc"
-        dm.step = int(msg.step)
-        dm.model_kind = self.kind
-        dm.success = bool(dec.success)
-        dm.fallback = bool(dec.fallback)
-        dm.status = str(dec.status)
-        dm.fallback_reason = str(dec.fallback_reason)
-        dm.solve_time_s = float(dec.solve_time_s)
-        dm.iterations = max(0, int(dec.iterations))
-        dm.cost = float(dec.cost)
-        dm.stage_cost = float(dec.stage_cost)
-        dm.n_scenarios = int(self.mpc.n_branches)
-        dm.horizon = int(self.mpc.horizon)
-        d90 = dec.predicted_d90_m
-        dm.predicted_d90_m = [float(v) for v in d90.reshape(-1)] if d90.size else []
-        dm.d90_max_m = float(self.cfg.d90_max_m)
-        dm.backoff_m = float(dec.backoff_m)
-        dm.q_pm_m3s, dm.q_tm_m3s, dm.q_air_m3s = sp.q_pm_m3s, sp.q_tm_m3s, sp.q_air_m3s
+        for name, value in ans.diagnostics.items():
+            setattr(dm, name, value)
         self.pub_diag.publish(dm)
-        if dec.fallback:
-            self.get_logger().warn(f"step {msg.step}: fallback ({dec.fallback_reason}) -> "
-                                   f"{m3s_to_ml_min(q[0]):.2f}/{m3s_to_ml_min(q[2]):.2f}/{m3s_to_ml_min(q[1]):.2f} "
-                                   "mL/min (pm/air/tm)")
+        if ans.warning:
+            self.get_logger().warn(ans.warning)
 
 
 def _sim_time_given(argv) -> bool:

@@ -38,9 +38,9 @@ try:
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
-    from sfc_contract import narx
     from sfc_contract.units import m3s_to_ml_min
     from sfc_interfaces.msg import FeedCondition, FlowSetpoint, MpcDiagnostics, NarxState
+    from sfc_mpc_node.answer import narx_state
     from sfc_mpc_node.mpc import MpcConfig, MultiStageMpc
     from sfc_mpc_node.mpc.open_loop import OpenLoopController
     from sfc_mpc_node.mpc_node import _sim_time_given
@@ -104,14 +104,10 @@ class OpenLoopNode(Node):
 
     def _on_state(self, msg: NarxState):
         try:
-            st = narx.NarxState.from_flat(msg.y_history, msg.u_history, msg.w_cryst,
-                                          list(msg.output_names), list(msg.input_names),
-                                          lag=msg.lag, step=msg.step, valid=msg.valid,
-                                          reason=msg.reason)
-            if self.w_source == "feed" and self.feed_w is not None:
-                st.w_cryst = self.feed_w
-            elif not math.isfinite(st.w_cryst) and self.feed_w is not None:
-                st.w_cryst = self.feed_w
+            st = narx_state(step=msg.step, y_history=msg.y_history, u_history=msg.u_history,
+                            w_cryst=msg.w_cryst, output_names=msg.output_names,
+                            input_names=msg.input_names, lag=msg.lag, valid=msg.valid,
+                            reason=msg.reason, w_cryst_source=self.w_source, feed_w=self.feed_w)
         except ValueError as exc:
             st = None
             self.get_logger().warn(f"bad NarxState at step {msg.step}: {exc}")
