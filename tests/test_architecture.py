@@ -184,8 +184,12 @@ def _calls_in(func: ast.FunctionDef) -> set:
     return out
 
 
-def test_launch_file_and_sfc_run_read_the_same_case_study_1(tmp_path):
+def test_launch_file_and_sfc_run_start_the_same_graph(tmp_path):
+    """One graph specification (sfc_contract.graph.closed_loop_graph): the launch file's _graph and
+    sfc run build their nodes from it, for the same case study 1 (the launch file's arguments are
+    evaluated as written there)."""
     from sfc_cli import run as sfc_run
+    from sfc_contract.graph import closed_loop_graph
     from sfc_contract.scenario import load_scenario
 
     tree = _launch_tree()
@@ -195,25 +199,16 @@ def test_launch_file_and_sfc_run_read_the_same_case_study_1(tmp_path):
     args = parser.parse_args([])
     assert args.scenario == launch_default == "case_study_1"
 
-    # both load it with sfc_contract.scenario.load_scenario and take the plant's values from it
     [graph_fn] = [n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "_graph"]
     calls = _calls_in(graph_fn)
-    assert {"load_scenario", "plant_parameters", "mpc_parameters", "with_overrides"} <= calls, calls
-    assert sfc_run.load_scenario is load_scenario
+    assert {"load_scenario", "with_overrides", "closed_loop_graph", "Node"} <= calls, calls
+    assert not {"plant_parameters", "mpc_parameters"} & calls, "the launch file computes parameters itself"
+    [spec_fn] = [n for n in ast.parse(Path(sfc_run.__file__).read_text()).body
+                 if isinstance(n, ast.FunctionDef) and n.name == "graph_spec"]
+    assert "closed_loop_graph" in _calls_in(spec_fn)
+    assert sfc_run.load_scenario is load_scenario and sfc_run.closed_loop_graph is closed_loop_graph
 
-    scenario = sfc_run.scenario_from_args(args)
-    assert scenario == load_scenario(launch_default)
-    plant = sfc_run.node_parameters(scenario, "cqr", "", str(tmp_path / "bag"))["plant"]
-    # case study 1: seed 1, 4 warm-up + 150 control steps (outlets 0..153), w_cryst 0.01 -> 0.001
-    # after 35 control steps, i.e. (4 + 35) x 50 s = 1950 s after step 0
-    assert plant["seed"] == 1
-    assert plant["max_steps"] == 4 + 150 - 1 == 153
-    assert plant["feed_schedule_times_s"] == [1950.0] and plant["feed_schedule_w_cryst"] == [0.001]
-    assert plant["w_cryst"] == 0.01 and plant["mode"] == "lockstep"
-
-    # the launch file's _graph: the scenario with no seed / max_steps overrides ('' arguments),
-    # evaluated exactly as written there (its with_overrides expression)
-    launch_scenario = load_scenario(launch_default)
+    # the launch file's scenario with no seed / max_steps overrides ('' arguments)
     overrides = [n for n in ast.walk(graph_fn) if isinstance(n, ast.Call)
                  and getattr(n.func, "attr", None) == "with_overrides"]
     assert len(overrides) == 1
@@ -221,14 +216,23 @@ def test_launch_file_and_sfc_run_read_the_same_case_study_1(tmp_path):
                           {"int": int}, {"arg": {"seed": "", "max_steps": ""}})
               for k in overrides[0].keywords}
     assert kwargs == {"seed": None, "control_steps": None}
-    launch_scenario = launch_scenario.with_overrides(**kwargs)
-    launch_plant = launch_scenario.plant_parameters()
-    # sfc run adds only its startup / wait settings on top of the same scenario values
-    assert {k: plant[k] for k in launch_plant} == launch_plant
-    assert set(plant) - set(launch_plant) <= {"startup_min_outlet_subscribers", "startup_min_setpoint_publishers",
-                                              "startup_timeout_s", "startup_settle_s", "exit_linger_s"}
-    mpc = sfc_run.node_parameters(scenario, "cqr", "", str(tmp_path / "bag"))["mpc"]
-    assert {k: mpc[k] for k in launch_scenario.mpc_parameters()} == launch_scenario.mpc_parameters()
+    scenario = sfc_run.scenario_from_args(args)
+    assert scenario == load_scenario(launch_default).with_overrides(**kwargs)
+    args.out = str(tmp_path / "bag")
+    spec = sfc_run.graph_spec(args, scenario, "key")
+    assert spec == closed_loop_graph(scenario, "cqr", output_dir=args.out, authority_key_file="key")
+    assert spec.roles == ("recorder", "estimator", "mpc", "plant") and spec.end_role == "plant"
+    plant = spec.node("plant").parameters
+    # case study 1: seed 1, 4 warm-up + 150 control steps (outlets 0..153), w_cryst 0.01 -> 0.001
+    # after 35 control steps, i.e. (4 + 35) x 50 s = 1950 s after step 0
+    assert plant["seed"] == 1
+    assert plant["max_steps"] == 4 + 150 - 1 == 153
+    assert plant["feed_schedule_times_s"] == [1950.0] and plant["feed_schedule_w_cryst"] == [0.001]
+    assert plant["w_cryst"] == 0.01 and plant["mode"] == "lockstep"
+    assert {k: plant[k] for k in scenario.plant_parameters()} == scenario.plant_parameters()
+    mpc = spec.node("mpc").parameters
+    assert {k: mpc[k] for k in scenario.mpc_parameters()} == scenario.mpc_parameters()
+    assert plant["authority_key_file"] == mpc["authority_key_file"] == "key"
 
 
 # ------------------------------------------------------------------------ no path outside the repository

@@ -70,8 +70,8 @@ def _inprocess_in_worker(scenario, model):
 
 @pytest.mark.parametrize("model", [
     "cqr",
-    pytest.param("nn", marks=pytest.mark.slow),
-    pytest.param("bll", marks=pytest.mark.slow),
+    "nn",
+    "bll",
 ])
 def test_inprocess_loop_is_bit_identical_to_the_ros_graph(tmp_path, ros_domain, model):
     from sfc_cli.inprocess import run_inprocess
@@ -118,12 +118,13 @@ def test_inprocess_loop_is_bit_identical_to_the_ros_graph(tmp_path, ros_domain, 
 
 def test_inprocess_configs_are_the_nodes_parameter_files_plus_the_scenario(tmp_path):
     """The configurations the in-process runner builds are what the nodes get from their parameter
-    files and sfc run's single values (sfc_cli.run.node_parameters), the plant's wall-time gating aside."""
+    files and the graph specification's single values (sfc_contract.graph.closed_loop_graph, what
+    sfc run and the launch file give the nodes), the plant's wall-time gating aside."""
     import dataclasses
 
     from sfc_cli.inprocess import file_parameters, loop_config, node_config
-    from sfc_cli.run import node_parameters
     from sfc_contract.config import param_specs
+    from sfc_contract.graph import closed_loop_graph
     from sfc_contract.scenario import load_scenario
     from sfc_estimator.narx import EstimatorConfig
     from sfc_mpc_node.mpc import MpcConfig
@@ -131,15 +132,15 @@ def test_inprocess_configs_are_the_nodes_parameter_files_plus_the_scenario(tmp_p
     from sfc_plant.config import PlantNodeConfig
 
     gating = {"startup_min_outlet_subscribers", "startup_min_setpoint_publishers", "startup_timeout_s",
-              "startup_settle_s", "exit_linger_s"}
+              "startup_min_diagnostics_subscribers", "startup_settle_s", "exit_linger_s"}
     scenario = load_scenario(scenario_file(tmp_path, SWITCH_AFTER)).with_overrides(control_steps=STEPS, seed=7)
     cfg = loop_config(scenario, "bll")
-    given = node_parameters(scenario, "bll", "", str(tmp_path / "bag"))
+    spec = closed_loop_graph(scenario, "bll", output_dir=str(tmp_path / "bag"))
     for node, short, cls, mine in (("sfc_plant", "plant", PlantNodeConfig, cfg.plant),
                                    ("sfc_mpc_node", "mpc", MpcConfig, cfg.mpc),
                                    ("sfc_mpc_node", "mpc", MpcNodeConfig, cfg.mpc_node),
                                    ("sfc_estimator", "estimator", EstimatorConfig, cfg.estimator)):
-        values = dict(file_parameters(node), **given[short])
+        values = dict(file_parameters(node, spec.node(short).params_file), **spec.node(short).parameters)
         names = {s.name for s in param_specs(cls)}
         theirs = node_config(cls, {k: v for k, v in values.items() if k in names})
         for f in dataclasses.fields(cls):

@@ -41,15 +41,19 @@ def test_tracking_scenario_is_the_papers_third_experiment():
     cfg = MpcConfig(**mpc)
     assert cfg.r_mtm < MpcConfig().r_mtm                        # moves the flows can afford
     # sfc run --open-loop: the open-loop node plans over the scenario's control steps; the plant waits
-    from sfc_cli.run import node_parameters
+    from sfc_contract.graph import closed_loop_graph
 
-    params = node_parameters(s, "nn", "", "/nonexistent/bag", open_loop=True)
-    ol = params["open_loop"]
+    spec = closed_loop_graph(s, "nn", output_dir="/nonexistent/bag", open_loop=True)
+    assert spec.roles == ("recorder", "estimator", "open_loop", "plant")
+    ol = dict(spec.node("open_loop").parameters)
     assert ol["plan_steps"] == 80 and ol["model_kind"] == "nn" and ol["objective"] == "tracking"
     node_keys = {k: v for k, v in ol.items() if k in OpenLoopNodeConfig.__dataclass_fields__}
     assert check_mapping(OpenLoopNodeConfig, node_keys) == []
     assert check_mapping(MpcConfig, {k: v for k, v in ol.items() if k in MpcConfig.__dataclass_fields__}) == []
-    assert params["mpc"] == {k: v for k, v in ol.items() if k != "plan_steps"}   # the same experiment
+    closed = closed_loop_graph(s, "nn", output_dir="/nonexistent/bag").node("mpc").parameters
+    assert dict(closed) == {k: v for k, v in ol.items() if k != "plan_steps"}   # the same experiment
+    assert spec.node("plant").parameters["lockstep_timeout_s"] >= 180.0
+    assert spec.node("plant").parameters["authority_controller"] == "sfc_open_loop"
 
 
 def _tables(d50_um, valid_from=4, target=500e-6, n_scen=1, horizon=3, json_pred=False):

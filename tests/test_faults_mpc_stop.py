@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from sfc_ros.launcher import Graph, wait_for_subscribers
+from sfc_ros.launcher import Graph
 from sfc_testing.bagwait import metadata_counts
 
 pytestmark = pytest.mark.ros
@@ -19,24 +19,20 @@ _MISS = re.compile(r"\[WARN\] \[(\d+\.\d+)\] \[sfc_plant\]: missed step (\d+)")
 
 def run_with_stopped_mpc(tmp_path, domain, stop_s: float, timeout_s: float, steps: int = 40):
     from sfc_cli.completeness import check_bag
-    from sfc_cli.run import NODES, node_parameters
-    from sfc_contract.paths import bringup_file
+    from sfc_contract.graph import closed_loop_graph
     from sfc_contract.scenario import load_scenario
 
     scenario = load_scenario("case_study_1").with_overrides(control_steps=steps,
                                                             lockstep_timeout_s=timeout_s)
     bag = tmp_path / "bag"
-    params = node_parameters(scenario, "cqr", "", str(bag))
+    spec = closed_loop_graph(scenario, "cqr", output_dir=str(bag))
     with Graph(domain, str(tmp_path / "logs")) as graph:
         def start(name):
-            pkg, exe, cfg = NODES[name]
-            return graph.start(name, pkg, exe, params[name], hold_signals=True,
-                               params_files=[str(bringup_file("config", cfg))])
+            return graph.start_spec(spec.node(name))
 
         start("recorder")
         start("estimator")
         mpc = start("mpc")
-        wait_for_subscribers(domain, {"/sfc/mpc/diagnostics": 1}, timeout_s=180.0)
         plant = start("plant")
         end = time.monotonic() + 120
         while metadata_counts(bag).get("/sfc/plant/outlet", 0) < 10 and time.monotonic() < end:

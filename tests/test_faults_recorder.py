@@ -92,26 +92,21 @@ def _steps(bag, end_ns=None) -> dict:
 def test_sigkill_of_the_recorder_loses_at_most_one_control_step(tmp_path, ros_domain):
     """Two recorders on sfc run's graph; one is SIGKILLed mid-run and its bag repaired: of what the
     other one recorded before the kill, only the messages of one step may be missing."""
-    from sfc_cli.run import NODES, node_parameters
-    from sfc_contract.paths import bringup_file
+    from sfc_contract.graph import closed_loop_graph
     from sfc_contract.scenario import load_scenario
-    from sfc_ros.launcher import wait_for_subscribers
 
     scenario = load_scenario("case_study_1").with_overrides(control_steps=60)
     killed, reference = tmp_path / "killed", tmp_path / "reference"
-    params = node_parameters(scenario, "cqr", "", str(killed))
-    params["plant"]["startup_min_outlet_subscribers"] = 3
+    spec = closed_loop_graph(scenario, "cqr", output_dir=str(killed)).with_parameters(
+        "plant", startup_min_outlet_subscribers=3, startup_min_diagnostics_subscribers=2)
     with Graph(ros_domain, str(tmp_path / "logs")) as graph:
         def start(name, role=None, **extra):
-            pkg, exe, cfg = NODES[role or name]
-            return graph.start(name, pkg, exe, dict(params[role or name], **extra),
-                               params_files=[str(bringup_file("config", cfg))])
+            return graph.start_spec(spec.node(role or name), name=name, hold_signals=False, **extra)
 
         victim = start("recorder")
         start("reference", "recorder", output_dir=str(reference))
         start("estimator")
         start("mpc")
-        wait_for_subscribers(ros_domain, {"/sfc/mpc/diagnostics": 2}, timeout_s=180.0)
         plant = start("plant")
         wait_for_counts(reference, {TOPIC: 20}, timeout=120)
         kill_ns = time.time_ns()

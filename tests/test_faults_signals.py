@@ -23,16 +23,13 @@ PATTERNS = {
 
 
 def start_graph(graph, tmp_path, steps=40, hold=True):
-    from sfc_cli.run import NODES, node_parameters
-    from sfc_contract.paths import bringup_file
+    from sfc_contract.graph import closed_loop_graph
     from sfc_contract.scenario import load_scenario
 
     scenario = load_scenario("case_study_1").with_overrides(control_steps=steps)
-    params = node_parameters(scenario, "cqr", "", str(tmp_path / "bag"))
-    for name in ("recorder", "estimator", "mpc", "plant"):
-        pkg, exe, cfg = NODES[name]
-        graph.start(name, pkg, exe, params[name], hold_signals=hold,
-                    params_files=[str(bringup_file("config", cfg))])
+    spec = closed_loop_graph(scenario, "cqr", output_dir=str(tmp_path / "bag"))
+    for node in spec.nodes:
+        graph.start_spec(node, hold_signals=hold)
     return tmp_path / "bag"
 
 

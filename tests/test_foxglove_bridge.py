@@ -14,12 +14,11 @@ import pytest
 from mcap_ros2._dynamic import generate_dynamic
 
 from sfc_bags.reader import open_bag
-from sfc_cli.run import NODES, node_parameters
-from sfc_contract import paths
+from sfc_contract.graph import closed_loop_graph
 from sfc_contract.scenario import DEFAULT_SCENARIO, load_scenario
 from sfc_foxglove.process import start_bridge
 from sfc_foxglove.wsclient import SUBPROTOCOLS, FoxgloveClient
-from sfc_ros.launcher import Graph, wait_for_subscribers
+from sfc_ros.launcher import Graph
 
 pytestmark = pytest.mark.ros
 
@@ -41,13 +40,12 @@ def plain(v):
 def test_bridge_serves_the_closed_loop_as_the_bag_records_it(tmp_path, ros_domain):
     scenario = load_scenario(DEFAULT_SCENARIO).with_overrides(control_steps=8)
     bag = tmp_path / "bag"
-    params = node_parameters(scenario, "cqr", "", str(bag), record=True)
     # the bridge is one more outlet subscriber; the client subscribes during the settle time
-    params["plant"].update(startup_min_outlet_subscribers=3, startup_settle_s=2.0)
+    spec = closed_loop_graph(scenario, "cqr", output_dir=str(bag), record=True, live=True).with_parameters(
+        "plant", startup_settle_s=2.0)
 
     def start(graph, name):
-        pkg, exe, cfg = NODES[name]
-        return graph.start(name, pkg, exe, params[name], params_files=[str(paths.bringup_file("config", cfg))])
+        return graph.start_spec(spec.node(name), hold_signals=False)
 
     graph_seen = None
     with Graph(ros_domain, str(tmp_path / "logs")) as graph:
@@ -59,7 +57,6 @@ def test_bridge_serves_the_closed_loop_as_the_bag_records_it(tmp_path, ros_domai
             assert client.subprotocol in SUBPROTOCOLS
             client.subscribe(TOPICS)
             client.subscribe_connection_graph()
-            wait_for_subscribers(ros_domain, {"/sfc/mpc/diagnostics": 2}, timeout_s=120.0)
             plant = start(graph, "plant")
             deadline = time.monotonic() + 240.0
             while plant.alive():

@@ -14,3 +14,4 @@ sfc_plant:
     max_steps: 0
     startup_min_outlet_subscribers: 0
     startup_min_setpoint_publishers: 0
+    startup_min_diagnostics_subscribers: 0

@@ -18,11 +18,13 @@ Arguments:
                     this launch in a new private temporary directory. The command authority is
                     always on: '' is refused (run the nodes by hand for an unauthenticated test)
 
-The scenario's plant and MPC parameters are computed by sfc_contract.scenario, exactly as `sfc run`
-computes them, and given on top of the node parameter files. The plant owns /clock; every other
-node runs on sim time. The plant waits for the MPC's setpoint publisher and for its outlet
-subscribers (estimator, and the recorder when recording) before it publishes step 0, then runs in
-lockstep; when it has published its last step the launch shuts down.
+The graph -- which nodes, their parameter files, the scenario's values on top, the end of the
+run -- is sfc_contract.graph.closed_loop_graph's, the same specification `sfc run` and the
+in-process runner use. The plant owns /clock; every other node runs on sim time. The plant waits
+for the MPC's setpoint publisher, for its outlet subscribers (the estimator, the recorder and the
+bridge) and for the recorder's subscription to the MPC's diagnostics before it publishes step 0,
+then runs in lockstep; when it has published its last step the launch shuts down (the recorder
+finalises its bag on the shutdown's SIGINT).
 """
 import os
 import tempfile
@@ -36,10 +38,11 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from sfc_contract.authority import create_key_file, load_key
+from sfc_contract.graph import NODE_TABLE, closed_loop_graph
 from sfc_contract.scenario import DEFAULT_SCENARIO, load_scenario
 
-NODE_FILES = {"plant": "plant.yaml", "estimator": "estimator.yaml", "mpc": "mpc.yaml",
-              "recorder": "recorder.yaml"}
+#: the roles whose parameter file is a launch argument <role>_params
+FILE_ROLES = ("plant", "estimator", "mpc", "recorder")
 
 
 def _config(name):
@@ -60,37 +63,24 @@ def _authority_key(value: str) -> str:
 def _graph(context):
     arg = {name: LaunchConfiguration(name).perform(context) for name in
            ("scenario", "model_kind", "seed", "max_steps", "record", "output_dir", "live", "live_port",
-            "plant_params", "estimator_params", "mpc_params", "recorder_params", "authority_key_file")}
-    key_file = _authority_key(arg["authority_key_file"])
-    scenario = load_scenario(arg["scenario"])
-    scenario = scenario.with_overrides(
+            "authority_key_file") + tuple(f"{role}_params" for role in FILE_ROLES)}
+    scenario = load_scenario(arg["scenario"]).with_overrides(
         seed=int(arg["seed"]) if arg["seed"] else None,
         control_steps=int(arg["max_steps"]) if arg["max_steps"] else None)
-    record = arg["record"].lower() == "true"
-    plant_overrides = dict(scenario.plant_parameters(), use_sim_time=False,
-                           startup_min_outlet_subscribers=(2 if record else 1)
-                           + (arg["live"].lower() == "true"),
-                           startup_min_setpoint_publishers=1, authority_key_file=key_file,
-                           authority_controller="sfc_mpc_node")
-    plant = Node(package="sfc_plant", executable="plant_node", name="sfc_plant", output="screen",
-                 parameters=[arg["plant_params"], plant_overrides])
-    estimator = Node(package="sfc_estimator", executable="estimator_node", name="sfc_estimator",
-                     output="screen", parameters=[arg["estimator_params"], {"use_sim_time": True}])
-    mpc = Node(package="sfc_mpc_node", executable="mpc_node", name="sfc_mpc_node", output="screen",
-               parameters=[arg["mpc_params"], dict(scenario.mpc_parameters(), use_sim_time=True,
-                                                   model_kind=arg["model_kind"],
-                                                   authority_key_file=key_file)])
-    actions = [estimator, mpc, plant]
-    if record:
-        actions.insert(0, Node(package="sfc_bags", executable="recorder_node", name="sfc_recorder",
-                               output="screen",
-                               parameters=[arg["recorder_params"], {"use_sim_time": True,
-                                                                    "output_dir": arg["output_dir"]}]))
-    if arg["live"].lower() == "true":
-        actions.insert(0, Node(package="sfc_foxglove", executable="bridge_node", name="sfc_foxglove_bridge",
-                               output="screen", parameters=[{"port": int(arg["live_port"])}]))
+    spec = closed_loop_graph(
+        scenario, arg["model_kind"], output_dir=arg["output_dir"],
+        record=arg["record"].lower() == "true", live=arg["live"].lower() == "true",
+        live_port=int(arg["live_port"]), authority_key_file=_authority_key(arg["authority_key_file"]),
+        params_files={role: arg[f"{role}_params"] for role in FILE_ROLES})
+    actions, end = [], None
+    for node in spec.nodes:
+        action = Node(package=node.package, executable=node.executable, name=node.name, output="screen",
+                      parameters=[*node.params_files, dict(node.parameters)])
+        actions.append(action)
+        if node.role == spec.end_role:
+            end = action
     actions.append(RegisterEventHandler(OnProcessExit(
-        target_action=plant, on_exit=[EmitEvent(event=Shutdown(reason="sfc_plant finished"))])))
+        target_action=end, on_exit=[EmitEvent(event=Shutdown(reason=f"{NODE_TABLE[spec.end_role][2]} finished"))])))
     return actions
 
 
@@ -115,5 +105,5 @@ def generate_launch_description():
                                           "('auto' = a fresh one for this launch; docs/authority.md)"),
     ] + [DeclareLaunchArgument(f"{node}_params", default_value=_config(name),
                                description=f"{node} node parameter file")
-         for node, name in NODE_FILES.items()]
+         for node, name in ((role, NODE_TABLE[role][3]) for role in FILE_ROLES)]
     return LaunchDescription(args + [OpaqueFunction(function=_graph)])

@@ -84,33 +84,26 @@ def measure_flood(control_steps: int, rate_hz: float = FLOOD_RATE_HZ, domain_id:
 
     from sfc_bags.reader import open_bag
     from sfc_cli.completeness import check_bag
-    from sfc_cli.run import CONTROLLER_NODES, NODES, node_parameters
     from sfc_contract.authority import fresh_key_file
-    from sfc_contract.paths import bringup_file
+    from sfc_contract.graph import closed_loop_graph
     from sfc_contract.scenario import load_scenario
-    from sfc_ros.launcher import wait_for_subscribers
 
     tmp = Path(workdir or tempfile.mkdtemp(prefix="sfc_bench_flood_"))
     bag = tmp / "flood_bag"
     scenario = load_scenario("case_study_1").with_overrides(control_steps=control_steps)
-    params = node_parameters(scenario, "cqr", "", str(bag))
     # command authority on, as sfc run has it: the plant applies only the MPC's signed setpoints
     (tmp / "logs").mkdir(parents=True, exist_ok=True)
-    params["mpc"]["authority_key_file"] = params["plant"]["authority_key_file"] = \
-        fresh_key_file(str(tmp / "logs" / "authority.key"))
-    params["plant"]["authority_controller"] = CONTROLLER_NODES["mpc"]
+    spec = closed_loop_graph(scenario, "cqr", output_dir=str(bag),
+                             authority_key_file=fresh_key_file(str(tmp / "logs" / "authority.key")))
     domain = allocate_domain() if domain_id is None else int(domain_id)
     try:
         with Graph(domain, str(tmp / "logs")) as graph:
             def start(name):
-                pkg, exe, cfg = NODES[name]
-                return graph.start(name, pkg, exe, params[name], hold_signals=True,
-                                   params_files=[str(bringup_file("config", cfg))])
+                return graph.start_spec(spec.node(name))
 
             rec = start("recorder")
             start("estimator")
             start("mpc")
-            wait_for_subscribers(domain, {"/sfc/mpc/diagnostics": 1}, timeout_s=180.0)
             flood = graph.start("flood", "sfc_testing", "rogue_publisher", args=[
                 "--kind", "valid", "--steps", "follow", "--rate-hz", str(rate_hz),
                 "--duration-s", "100000", "--wait-timeout-s", "120"])

@@ -24,7 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from sfc_ros.launcher import Graph, allocate_domain, release_domain, wait_for_subscribers
+from sfc_ros.launcher import Graph, allocate_domain, release_domain
 
 NODES = ("recorder", "estimator", "mpc", "plant")
 SAMPLE_S = 2.0
@@ -49,9 +49,8 @@ def measure(quick: bool, workdir: str | None = None, domain_id: int | None = Non
     """Run the soak; its figures, the curve (list of rows) and where the bag and curve are."""
     from sfc_bags.reader import open_bag
     from sfc_cli.completeness import check_bag
-    from sfc_cli.run import NODES as RUN_NODES
-    from sfc_cli.run import node_parameters
-    from sfc_contract.paths import bringup_file, runs_dir
+    from sfc_contract.graph import closed_loop_graph
+    from sfc_contract.paths import runs_dir
     from sfc_contract.scenario import load_scenario
     from sfc_testing.bagwait import metadata_counts
 
@@ -67,7 +66,7 @@ def measure(quick: bool, workdir: str | None = None, domain_id: int | None = Non
     base.mkdir(parents=True, exist_ok=True)
     bag = base / "bag"
     curve_path = base / "bag.rss.csv"
-    params = node_parameters(scenario, "cqr", "", str(bag))
+    spec = closed_loop_graph(scenario, "cqr", output_dir=str(bag))
     domain = allocate_domain() if domain_id is None else int(domain_id)
     rows: list[dict] = []
     loop_started = None
@@ -75,13 +74,10 @@ def measure(quick: bool, workdir: str | None = None, domain_id: int | None = Non
     try:
         with Graph(domain, str(base / "logs")) as graph:
             def start(name):
-                pkg, exe, cfg = RUN_NODES[name]
-                return graph.start(name, pkg, exe, params[name], hold_signals=True,
-                                   params_files=[str(bringup_file("config", cfg))])
+                return graph.start_spec(spec.node(name))
 
             for name in ("recorder", "estimator", "mpc"):
                 start(name)
-            wait_for_subscribers(domain, {"/sfc/mpc/diagnostics": 1}, timeout_s=180.0)
             plant = start("plant")
             procs = {n.name: n for n in graph.nodes}
             next_sample = time.monotonic()

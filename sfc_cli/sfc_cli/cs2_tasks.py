@@ -72,6 +72,7 @@ CODE_PARTS = {
     # the ROS-free cores of the closed loop and the parameter files the nodes (and inprocess) read
     "run": ("sfc_contract/sfc_contract", "sfc_plant/sfc_plant/sim", "sfc_plant/sfc_plant/plant_core.py",
             "sfc_plant/sfc_plant/config.py", "sfc_plant/sfc_plant/lockstep.py", "sfc_estimator/sfc_estimator/narx.py",
+            "sfc_estimator/sfc_estimator/gate.py", "sfc_mpc_node/sfc_mpc_node/answer.py",
             "sfc_mpc_node/sfc_mpc_node/mpc", "sfc_mpc_node/sfc_mpc_node/surrogate",
             "sfc_mpc_node/sfc_mpc_node/node_config.py", "sfc_bringup/config/plant.yaml",
             "sfc_bringup/config/estimator.yaml", "sfc_bringup/config/mpc.yaml", "sfc_cli/sfc_cli/inprocess.py",

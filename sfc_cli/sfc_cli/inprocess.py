@@ -1,37 +1,29 @@
-"""A closed loop in one process, in lockstep, on the ROS-free cores the nodes run (no ROS import).
+"""A closed loop in one process, in lockstep, on the ROS-free logic the nodes run (no ROS import).
 
-What the four processes of ``sfc run`` do per step, as plain calls in the same order:
+The graph is :func:`sfc_contract.graph.closed_loop_graph`'s, the one the launch file and ``sfc run``
+start: each node's configuration is built from its parameter file and the spec's values the way
+the node builds it (``sfc_ros.params.declare_config``; :func:`node_config`), and each node's own
+ROS-free logic runs, in the order its messages would arrive:
 
-* plant: :class:`sfc_plant.lockstep.PlantLoop` around the :class:`sfc_plant.plant_core.PlantRunner`
-  that :func:`sfc_plant.config.build_runner` makes of the node's configuration (the plant node's
-  own state machine; this module plays its timers and messages);
-* estimator: :class:`sfc_estimator.narx.NarxEstimator` from the node's ``EstimatorConfig``; it gets
-  the applied input u_{k-1} (the plant's ``applied_setpoint``), the feed and the outlet y_k of each
-  sample and hands over its NARX state once u_{k-1} and the feed of t_k are in (what the node does
-  when nothing is late);
-* controller: ``MultiStageMpc.from_artifact`` + :class:`sfc_mpc_node.mpc.MpcController` built
-  from the node's ``MpcConfig`` / ``MpcNodeConfig``; it answers every state (fallbacks included,
-  so the warm-up samples are held at the safe input as in the graph), u_prev is the state's newest
-  applied input and w_cryst the state's (or the latest feed, ``w_cryst_source: feed``).
+* plant: :class:`sfc_plant.lockstep.PlantLoop` around :func:`sfc_plant.config.build_runner`'s
+  runner (the plant node's state machine; this module plays its timers and messages);
+* estimator: :class:`sfc_estimator.gate.StateGate` (the estimator node's release rule) gets the
+  applied input u_{k-1}, the feed and the outlet y_k of each sample;
+* controller: :class:`sfc_mpc_node.answer.StateAnswerer` (the MPC node's state handling, solve,
+  fallback and diagnostics) answers every state it releases.
 
-The configurations are built the way the nodes build theirs (``sfc_ros.params.declare_config``):
-the node's parameter file of sfc_bringup/config, then the scenario's values
-(``Scenario.plant_parameters()`` / ``mpc_parameters()``) and the model, then each parameter checked
-and mapped back onto its dataclass (:func:`node_config`). The plant's wall-time gating (startup
-waits, settle, linger, the lockstep timeout) has nothing to wait for here and is not used.
-
-What crosses a topic in the graph crosses the same conversion here: stamps go through
-builtin_interfaces/Time's integer nanoseconds (:func:`stamp_round_trip`), the particle count through
-uint32, the NARX histories through flat float64 lists and ``NarxState.from_flat``; every other field
-is a float64 on the wire, so a run here gives bit for bit the applied setpoints and outlets of the
-graph for the same seeds (tests/test_case_study2_inprocess.py runs both). Not reproduced: what a
-late message changes in the graph (a lockstep miss after ``lockstep_timeout_s``, an estimator state
-forced out after ``input_wait_timeout_s``), and with ``w_cryst_source: feed`` the graph's MPC may
-see the feed of step k only after the state of step k.
+The plant's wall-time gating (start-up waits, settle, linger, the lockstep timeout) has nothing to
+wait for here and is not used. What crosses a topic in the graph crosses the same conversion here:
+stamps go through builtin_interfaces/Time's integer nanoseconds (:func:`stamp_round_trip`), the
+particle count through uint32, the NARX histories through flat float64 lists; every other field is
+a float64 on the wire, so a run here gives bit for bit the applied setpoints and outlets of the
+graph for the same seeds (tests/test_case_study2_inprocess.py runs both, for every model). Not
+reproduced: what a late message changes in the graph (a lockstep miss after
+``lockstep_timeout_s``, an estimator state forced out after ``input_wait_timeout_s``), and with
+``w_cryst_source: feed`` the graph's MPC may see the feed of step k only after the state of step k.
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,27 +31,37 @@ from typing import Any, Dict, List, Mapping, Optional
 
 import numpy as np
 
-from sfc_contract import paths, topics
+from sfc_contract import topics
 from sfc_contract.config import check_value, from_parameters, param_specs
-from sfc_contract.narx import INPUT_NAMES, OUTPUT_NAMES, NarxState
+from sfc_contract.graph import closed_loop_graph
+from sfc_contract.narx import INPUT_NAMES, OUTPUT_NAMES
 from sfc_contract.scenario import Scenario
 from sfc_contract.yamlio import load_yaml
 
-#: node name in its parameter file (sfc_bringup/config/<file>) -> file
-PARAMETER_FILES = {"sfc_plant": "plant.yaml", "sfc_estimator": "estimator.yaml", "sfc_mpc_node": "mpc.yaml"}
 #: the plant node's wall-time gating, unused in lockstep without processes (set to "no wait")
 PLANT_GATING = {"startup_min_outlet_subscribers": 0, "startup_min_setpoint_publishers": 0,
-                "startup_settle_s": 0.0}
+                "startup_min_diagnostics_subscribers": 0, "startup_settle_s": 0.0}
+#: what only the processes need: sim time, the command authority (nothing crosses a network here)
+PROCESS_ONLY = ("use_sim_time", "authority_key_file")
 
 
 # ------------------------------------------------------------------------------ configuration
-def file_parameters(node: str, params_file: Optional[str] = None) -> Dict[str, Any]:
-    """``ros__parameters`` of ``node`` in its parameter file (default: sfc_bringup/config's)."""
-    path = Path(params_file) if params_file else paths.bringup_file("config", PARAMETER_FILES[node])
+def file_parameters(node: str, params_file) -> Dict[str, Any]:
+    """``ros__parameters`` of ``node`` (its ROS node name) in a parameter file."""
+    path = Path(params_file)
     doc = load_yaml(path, what="parameter file")
     if not isinstance(doc, Mapping) or node not in doc or "ros__parameters" not in (doc[node] or {}):
         raise ValueError(f"parameter file {path}: no {node}.ros__parameters")
     return dict(doc[node]["ros__parameters"])
+
+
+def node_values(node) -> Dict[str, Any]:
+    """A :class:`sfc_contract.graph.NodeSpec`'s parameters: its file's, then its single values."""
+    values = file_parameters(node.name, node.params_file) if node.params_file else {}
+    values.update(node.parameters)
+    for key in PROCESS_ONLY:
+        values.pop(key, None)
+    return values
 
 
 def node_config(cls, values: Mapping[str, Any], **extra):
@@ -96,23 +98,18 @@ class LoopConfig:
 
 def loop_config(scenario: Scenario, model: str, model_path: str = "",
                 params_files: Optional[Mapping[str, str]] = None) -> LoopConfig:
-    """The configurations the graph's nodes build for ``scenario`` with this surrogate (the node
-    parameter files, the scenario's values on top, as ``sfc_cli.run.node_parameters`` gives them)."""
+    """The configurations the graph's nodes build for ``scenario`` with this surrogate: the graph
+    of :func:`sfc_contract.graph.closed_loop_graph` (``params_files``: role -> parameter file),
+    each node's file and values, the plant's wall-time gating off."""
     from sfc_estimator.narx import EstimatorConfig
     from sfc_mpc_node.mpc import MpcConfig
     from sfc_mpc_node.node_config import MpcNodeConfig
     from sfc_plant.config import PlantNodeConfig
 
-    files = dict(params_files or {})
-    plant = file_parameters("sfc_plant", files.get("sfc_plant"))
-    plant.update(scenario.plant_parameters())
-    plant.update(PLANT_GATING)
-    estimator = file_parameters("sfc_estimator", files.get("sfc_estimator"))
-    mpc = file_parameters("sfc_mpc_node", files.get("sfc_mpc_node"))
-    mpc.update(scenario.mpc_parameters())
-    mpc.update(model_kind=model, model_path=model_path or str(paths.model_path(model)))
-    for d in (plant, estimator, mpc):
-        d.pop("use_sim_time", None)
+    spec = closed_loop_graph(scenario, model, model_path=model_path, params_files=params_files)
+    plant = dict(node_values(spec.node("plant")), **PLANT_GATING)
+    estimator = node_values(spec.node("estimator"))
+    mpc = node_values(spec.node("mpc"))
     return LoopConfig(plant=node_config(PlantNodeConfig, plant),
                       estimator=node_config(EstimatorConfig, estimator),
                       mpc=node_config(MpcConfig, mpc), mpc_node=node_config(MpcNodeConfig, mpc))
@@ -190,88 +187,29 @@ class InProcessRun:
                 "fallback": np.array([d["fallback"] for d in self.diagnostics], dtype=bool)}
 
 
-class _Estimator:
-    """The estimator node's per-message logic without its wait timer (nothing is ever late here)."""
-
-    def __init__(self, cfg):
-        self.cfg = cfg
-        self.core = cfg.estimator()
-        self.pending: Optional[int] = None
-
-    def _inputs_ready(self) -> bool:
-        core = self.core
-        k = core.newest_step
-        if k is None:
-            return False
-        if k >= 1 and not core.has_input(k - 1):
-            return False
-        if self.cfg.wait_for_feed_each_sample:
-            tf = core.newest_feed_time()
-            if tf is None or tf < core.newest_t_s - core.time_tol_s:
-                return False
-        return True
-
-    def _publish(self, forced: bool) -> List[dict]:
-        self.pending = None
-        st = self.core.state()
-        if st is None:
-            return []
-        reason = st.reason
-        if forced and not st.valid and not self._inputs_ready():
-            reason = (reason + "; " if reason else "") + (
-                f"published after waiting {self.cfg.input_wait_timeout_s:g} s for inputs/feed")
-        # the NarxState message: float64 arrays, the names, lag, step, stamp, valid, reason
-        return [{"y_history": st.y_history.reshape(-1).tolist(), "u_history": st.u_history.reshape(-1).tolist(),
-                 "w_cryst": float(st.w_cryst), "lag": int(st.lag), "step": int(st.step),
-                 "stamp_s": stamp_round_trip(st.t_s), "valid": bool(st.valid), "reason": reason}]
-
-    def _try(self) -> List[dict]:
-        if self.pending is None or not self._inputs_ready():
-            return []
-        return self._publish(forced=False)
-
-    def on_feed(self, stamp_s: float, w_cryst: float) -> List[dict]:
-        self.core.add_feed(stamp_s, w_cryst)
-        return self._try()
-
-    def on_input(self, step: int, q_pm: float, q_air: float, q_tm: float) -> List[dict]:
-        self.core.add_applied_input(step, q_pm, q_air, q_tm)
-        return self._try()
-
-    def on_outlet(self, step: int, stamp_s: float, y, particle_count: int) -> List[dict]:
-        out = []
-        if self.pending is not None:
-            out += self._publish(forced=True)      # a newer sample before the inputs of the pending one
-        rej = self.core.add_measurement(step, stamp_s, y, particle_count)
-        if rej is not None and not rej.breaks_history:
-            return out
-        self.pending = step
-        if rej is not None:
-            return out + self._publish(forced=True)
-        return out + self._try()
+def _state_message(rel) -> dict:
+    """A released state as the NarxState message carries it (stamp through the wire's ns)."""
+    st = rel.state
+    return {"y_history": st.y_history.reshape(-1).tolist(), "u_history": st.u_history.reshape(-1).tolist(),
+            "w_cryst": float(st.w_cryst), "lag": int(st.lag), "step": int(st.step),
+            "stamp_s": stamp_round_trip(st.t_s), "valid": bool(st.valid), "reason": rel.reason}
 
 
 def run_inprocess(scenario: Scenario, model: str, model_path: str = "",
                   params_files: Optional[Mapping[str, str]] = None, artifact=None) -> InProcessRun:
     """One closed loop of ``scenario`` with the surrogate ``model`` (artifact ``model_path``, default
     the shipped one), lockstep in this process. ``artifact``: an already loaded SurrogateArtifact."""
-    from sfc_mpc_node.mpc import MpcController, MultiStageMpc
-    from sfc_mpc_node.surrogate import load_artifact
+    from sfc_estimator.gate import StateGate
+    from sfc_mpc_node.answer import StateAnswerer
     from sfc_plant import lockstep as ls
     from sfc_plant.config import build_runner
 
     t0 = time.monotonic()
     cfg = loop_config(scenario, model, model_path, params_files)
-    art = artifact if artifact is not None else load_artifact(cfg.mpc_node.artifact_path())
-    if art.kind != cfg.mpc_node.model_kind:
-        raise ValueError(f"model_path {cfg.mpc_node.artifact_path()} holds a {art.kind!r} artifact, "
-                         f"model_kind is {cfg.mpc_node.model_kind!r}")
-    mpc = MultiStageMpc.from_artifact(art, cfg.mpc)
-    ctrl = MpcController(mpc)
-    ctrl.force_failure = cfg.mpc_node.force_failure
+    answerer = StateAnswerer.build(cfg.mpc, cfg.mpc_node, artifact)
     runner = build_runner(cfg.plant)
     loop = ls.PlantLoop(cfg.plant, runner, clock=time.monotonic)
-    est = _Estimator(cfg.estimator)
+    gate = StateGate(cfg.estimator)
     build_s = time.monotonic() - t0
 
     outlets: list = []
@@ -279,51 +217,41 @@ def run_inprocess(scenario: Scenario, model: str, model_path: str = "",
     states: list = []
     diags: list = []
     setpoints: list = []
-    feed_w: Optional[float] = None
-    w_source = cfg.mpc_node.w_cryst_source
+
+    def released(out) -> List[dict]:
+        return [_state_message(rel) for rel in out.states]
 
     def deliver(actions) -> List[dict]:
-        """The plant's publications to the estimator, in the node's order; the states it hands over."""
-        nonlocal feed_w
+        """The plant's publications, in the node's order, to the estimator (and the feed to the
+        controller); the states the estimator releases."""
         out = []
         for a in actions:
             if isinstance(a, ls.PublishApplied):
                 f = a.flows
                 applied.append((a.step, f.q_pm_m3s, f.q_air_m3s, f.q_tm_m3s, f.source, bool(getattr(a, "held", False))))
-                out += est.on_input(a.step, f.q_pm_m3s, f.q_air_m3s, f.q_tm_m3s)
+                out += released(gate.on_input(a.step, f.q_pm_m3s, f.q_air_m3s, f.q_tm_m3s))
             elif isinstance(a, ls.PublishSample):
                 stamp = stamp_round_trip(a.t_s)
                 y = [float(v) for v in a.y]
                 count = _uint32(a.particle_count)
                 outlets.append((a.step, a.t_s, y, count, float(a.feed.w_cryst)))
-                if math.isfinite(a.feed.w_cryst):
-                    feed_w = float(a.feed.w_cryst)         # the MPC node's feed subscription
-                out += est.on_feed(stamp, a.feed.w_cryst)
-                out += est.on_outlet(a.step, stamp, y, count)
+                answerer.on_feed(a.feed.w_cryst)           # the MPC node's feed subscription
+                out += released(gate.on_feed(stamp, a.feed.w_cryst))
+                out += released(gate.on_outlet(a.step, stamp, y, count))
         return out
 
     def answer(msg: dict):
-        """The MPC node's _on_state and _publish: the setpoint (wire order) and its diagnostics."""
-        st = NarxState.from_flat(msg["y_history"], msg["u_history"], msg["w_cryst"], list(OUTPUT_NAMES),
-                                 list(INPUT_NAMES), lag=msg["lag"], step=msg["step"], valid=msg["valid"],
-                                 reason=msg["reason"])
-        if w_source == "feed" and feed_w is not None:
-            st.w_cryst = feed_w
-        elif not math.isfinite(st.w_cryst) and feed_w is not None:
-            st.w_cryst = feed_w
-        dec = ctrl.step(st, step=msg["step"])
-        q = ctrl.clip(dec.q_m3s)
-        sp = (float(q[0]), float(q[2]), float(q[1]))                 # q_pm, q_air, q_tm
-        source = "fallback" if dec.fallback else "mpc"
-        diags.append({"step": int(msg["step"]), "success": bool(dec.success), "fallback": bool(dec.fallback),
-                      "status": str(dec.status), "fallback_reason": str(dec.fallback_reason),
-                      "solve_time_s": float(dec.solve_time_s), "iterations": max(0, int(dec.iterations)),
-                      "cost": float(dec.cost), "stage_cost": float(dec.stage_cost),
-                      "d90_max_m": float(cfg.mpc.d90_max_m), "backoff_m": float(dec.backoff_m),
-                      "q_pm_m3s": sp[0], "q_air_m3s": sp[1], "q_tm_m3s": sp[2]})
-        setpoints.append(sp)
-        return ls.Setpoint(q_pm_m3s=sp[0], q_air_m3s=sp[1], q_tm_m3s=sp[2], source=source,
-                           step=int(msg["step"]), stamp_s=msg["stamp_s"])
+        key = (msg["step"], msg["stamp_s"])
+        chosen, _, _ = answerer.pick([(msg["step"], key)])
+        if chosen is None:
+            return None
+        ans = answerer.answer(key, step=msg["step"], y_history=msg["y_history"], u_history=msg["u_history"],
+                              w_cryst=msg["w_cryst"], output_names=OUTPUT_NAMES, input_names=INPUT_NAMES,
+                              lag=msg["lag"], valid=msg["valid"], reason=msg["reason"])
+        diags.append(ans.diagnostics)
+        setpoints.append((ans.q_pm_m3s, ans.q_air_m3s, ans.q_tm_m3s))
+        return ls.Setpoint(q_pm_m3s=ans.q_pm_m3s, q_air_m3s=ans.q_air_m3s, q_tm_m3s=ans.q_tm_m3s,
+                           source=ans.source, step=ans.step, stamp_s=msg["stamp_s"])
 
     pending = deliver(loop.on_startup_tick(0, 0))
     if loop.phase != "running":
@@ -332,7 +260,8 @@ def run_inprocess(scenario: Scenario, model: str, model_path: str = "",
         msg = pending.pop(0)
         states.append((msg["step"], msg["valid"], msg["reason"]))
         sp = answer(msg)
-        pending.extend(deliver(loop.on_setpoint(sp)))
+        if sp is not None:
+            pending.extend(deliver(loop.on_setpoint(sp)))
     if loop.phase != "done":
         raise RuntimeError(f"closed loop stopped at plant step {runner.step} before max_steps "
                            f"{cfg.plant.max_steps} (no state to answer)")

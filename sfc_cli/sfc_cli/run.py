@@ -1,11 +1,12 @@
 """`sfc run`: one closed-loop experiment through ROS topics, recorded to MCAP and analysed.
 
 The graph: sfc_plant (lockstep, owns /clock) -> sfc_estimator -> sfc_mpc_node -> /sfc/setpoint ->
-plant, plus sfc_recorder writing every topic into a rosbag2 MCAP bag. The experiment is a scenario
-of sfc_bringup/scenarios (default case_study_1, the paper's case study 1), read through
-sfc_contract.scenario exactly as the launch file reads it; each node gets its parameter file of
-sfc_bringup/config and the scenario's values on top. After the run the bag is analysed: KPIs as in
-the paper's Table 2, tables and figures in `<bag>/analysis/`. With --open-loop, sfc_mpc_node's
+plant, plus sfc_recorder writing every topic into a rosbag2 MCAP bag: the nodes, their parameter
+files and the scenario's values on top, the start order and the end of the run are
+``sfc_contract.graph.closed_loop_graph``'s, the same specification the launch file starts. The
+experiment is a scenario of sfc_bringup/scenarios (default case_study_1, the paper's case study
+1). After the run the bag is analysed: KPIs as in the paper's Table 2, tables and figures in
+`<bag>/analysis/`. With --open-loop, sfc_mpc_node's
 open_loop_node takes mpc_node's place: the MPC problem solved once over all the control steps and
 the plan applied blindly (the paper's open loop; `sfc sweep --compare-open-loop` runs both).
 """
@@ -21,23 +22,10 @@ from sfc_bags.reader import BagError
 from sfc_cli import completeness, two_hosts
 from sfc_contract import paths
 from sfc_contract.authority import fresh_key_file
+from sfc_contract.graph import GraphSpec, closed_loop_graph
 from sfc_contract.outputs import OutputError
 from sfc_contract.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
-from sfc_ros.launcher import Graph, wait_for_subscribers
-
-#: node -> (package, executable, parameter file of sfc_bringup/config)
-NODES = {
-    "recorder": ("sfc_bags", "recorder_node", "recorder.yaml"),
-    "estimator": ("sfc_estimator", "estimator_node", "estimator.yaml"),
-    "mpc": ("sfc_mpc_node", "mpc_node", "mpc.yaml"),
-    "open_loop": ("sfc_mpc_node", "open_loop_node", "open_loop.yaml"),   # --open-loop: in the MPC's place
-    "plant": ("sfc_plant", "plant_node", "plant.yaml"),
-}
-#: the node name (= controller_id) of each controller the plant may accept
-CONTROLLER_NODES = {"mpc": "sfc_mpc_node", "open_loop": "sfc_open_loop"}
-#: --open-loop: the plant waits this long for the answer to a step (the one planning solve comes first;
-#: open_loop.yaml's plan_deadline_s is 120 s)
-OPEN_LOOP_LOCKSTEP_TIMEOUT_S = 180.0
+from sfc_ros.launcher import Graph
 
 
 def scenario_from_args(args) -> Scenario:
@@ -49,96 +37,64 @@ def scenario_from_args(args) -> Scenario:
         d90_max_m=None if args.d90_max_um is None else args.d90_max_um * 1e-6)
 
 
-def node_parameters(scenario: Scenario, model: str, model_path: str, out: str,
-                    record: bool = True, open_loop: bool = False) -> dict:
-    """The single-value parameters of every node for a scenario (given after its parameter file);
-    ``open_loop``: the open-loop node plans over the scenario's control steps."""
-    model_path = model_path or str(paths.model_path(model))
-    if not os.path.isfile(model_path):
-        raise FileNotFoundError(f"surrogate artifact {model_path} not found "
-                                f"(sfc train {model} ... or pass --model-path)")
-    plant = dict(scenario.plant_parameters(),
-                 startup_min_outlet_subscribers=2 if record else 1,
-                 startup_min_setpoint_publishers=1,
-                 startup_timeout_s=120.0, startup_settle_s=1.0, exit_linger_s=1.0)
-    return {
-        "plant": plant,
-        "estimator": {"use_sim_time": True},
-        "mpc": dict(scenario.mpc_parameters(), use_sim_time=True, model_path=model_path,
-                    model_kind=model),
-        "recorder": {"output_dir": out},
-        "open_loop": dict(scenario.mpc_parameters(), use_sim_time=True, model_path=model_path,
-                          model_kind=model, plan_steps=scenario.control_steps),
-    }
+def graph_spec(args, scenario: Scenario, authority_key_file: str = "") -> GraphSpec:
+    """The graph of this run (sfc_contract.graph, the one the launch file starts)."""
+    return closed_loop_graph(scenario, args.model, model_path=args.model_path, output_dir=args.out,
+                             record=args.record, live=getattr(args, "live", False),
+                             live_port=getattr(args, "live_port", 8765),
+                             live_address=getattr(args, "live_address", "127.0.0.1"),
+                             open_loop=getattr(args, "open_loop", False),
+                             authority_key_file=authority_key_file)
 
 
 def run_closed_loop(args) -> dict:
     scenario = scenario_from_args(args)
     open_loop = getattr(args, "open_loop", False)
-    params = node_parameters(scenario, args.model, args.model_path, args.out, args.record, open_loop)
     if open_loop:
         from sfc_mpc_node.open_loop_config import MAX_PLAN_STEPS
 
         if scenario.control_steps > MAX_PLAN_STEPS:
             raise ValueError(f"--open-loop plans all {scenario.control_steps} control steps at once: at most "
                              f"{MAX_PLAN_STEPS}")
-        params["plant"]["lockstep_timeout_s"] = max(scenario.lockstep_timeout_s, OPEN_LOOP_LOCKSTEP_TIMEOUT_S)
-    if getattr(args, "live", False):   # the bridge subscribes to the outlet too: wait for all three
-        params["plant"]["startup_min_outlet_subscribers"] += 1
+    graph_spec(args, scenario)                               # a missing artifact: before any output
     log_dir = completeness.prepare_run_output(args.out, args.record)   # exists / read-only: before any node
     # command authority (docs/authority.md): a fresh key per run (mode 0600) in the run's log
     # directory, held by the plant and the one controller it accepts
-    controller = "open_loop" if open_loop else "mpc"
     os.makedirs(log_dir, exist_ok=True)
-    params[controller]["authority_key_file"] = params["plant"]["authority_key_file"] = \
-        fresh_key_file(os.path.join(log_dir, "authority.key"))
-    params["plant"]["authority_controller"] = CONTROLLER_NODES[controller]
+    spec = graph_spec(args, scenario, fresh_key_file(os.path.join(log_dir, "authority.key")))
     t0 = time.monotonic()
     hosts, faults = two_hosts.open_from_args(args)    # --two-hosts: two network namespaces
-
-    def start(graph, name):
-        pkg, exe, cfg = NODES[name]
-        return graph.start(name, pkg, exe, params[name],
-                           params_files=[str(paths.bringup_file("config", cfg))],
-                           hold_signals=True,    # a signal during its start-up waits for it
-                           **(hosts.placement(name) if hosts else {}))
-
     with two_hosts.closing(hosts), Graph(args.domain_id, log_dir) as graph:
-        if getattr(args, "live", False):
-            from sfc_foxglove.process import start_bridge
+        procs = {}
+        for node in spec.nodes:      # start order; the plant (last) gates step 0 itself
+            if node.role == "bridge":
+                from sfc_foxglove.process import start_bridge
 
-            _bridge, url = start_bridge(graph, port=args.live_port, address=args.live_address)
-            print(f"live view: open Foxglove -> Open connection -> Foxglove WebSocket -> {url} "
-                  "(layout: sfc_foxglove/layouts/sfc_plant.json)", flush=True)
-        if args.record:
-            start(graph, "recorder")
-        start(graph, "estimator")
-        start(graph, "open_loop" if open_loop else "mpc")
-        if args.record:
-            # the MPC publishes its diagnostics topic once its NLP is built; the recorder must be on
-            # it before step 0 (the plant itself waits for the outlet subscribers)
-            (hosts.wait_for_subscribers if hosts else wait_for_subscribers)(
-                args.domain_id, {"/sfc/mpc/diagnostics": 1}, timeout_s=120.0)
-        plant = start(graph, "plant")
-        t_plant = time.monotonic()
+                procs["bridge"], url = start_bridge(graph, **node.parameters)
+                print(f"live view: open Foxglove -> Open connection -> Foxglove WebSocket -> {url} "
+                      "(layout: sfc_foxglove/layouts/sfc_plant.json)", flush=True)
+            else:   # a signal during its start-up waits for it (hold_signals)
+                procs[node.role] = graph.start_spec(node, **(hosts.placement(node.role) if hosts else {}))
+        end = procs[spec.end_role]
+        t_end = time.monotonic()
         deadline = t0 + args.timeout
         last_report = t0
-        while plant.alive():
+        while end.alive():
             if time.monotonic() > deadline:
                 raise TimeoutError(f"closed loop did not finish in {args.timeout} s; logs in {log_dir}")
             if faults:
-                faults.tick(hosts, time.monotonic() - t_plant)
+                faults.tick(hosts, time.monotonic() - t_end)
             for node in graph.nodes:
-                if node is not plant and not node.alive():
+                if node is not end and not node.alive():
                     raise completeness.node_failure(node)     # the recorder's disk full: exit 2
             if time.monotonic() - last_report > 10 and not args.quiet:
                 last_report = time.monotonic()
                 print(f"  ... {last_report - t0:.0f} s wall", flush=True)
             time.sleep(0.2)
-        codes = graph.stop(last=("recorder",))   # the recorder gets what the others send to the end
+        codes = graph.stop(last=spec.stop_last)   # the recorder gets what the others send to the end
     wall = time.monotonic() - t0
-    if codes.get("plant") != 0:
-        raise RuntimeError(f"plant exited with {codes.get('plant')}; logs in {log_dir}")
+    if codes.get(spec.end_role) != 0:
+        raise RuntimeError(f"{spec.end_role} exited with {codes.get(spec.end_role)}; logs in {log_dir}")
     return {"bag": args.out, "wall_s": wall, "exit_codes": codes, "logs": log_dir,
             "scenario": scenario}
 

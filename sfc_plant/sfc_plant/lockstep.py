@@ -390,7 +390,8 @@ class PlantLoop:
         self._emit(out, Finish(max(self.config.exit_linger_s, 1e-3)))
 
     # -------------------------------------------------------------------------------- events
-    def on_startup_tick(self, outlet_subscribers: int, setpoint_publishers: int) -> List:
+    def on_startup_tick(self, outlet_subscribers: int, setpoint_publishers: int,
+                        diagnostics_subscribers: int = 0) -> List:
         """Startup: publish /clock; once the graph is ready (or the startup timeout passed) and
         settled, publish step 0 and start the step timers."""
         out: list = []
@@ -400,14 +401,17 @@ class PlantLoop:
         self._clock_at_sample(out)
         waited = self.clock() - self.started_wall
         ready = (outlet_subscribers >= cfg.startup_min_outlet_subscribers
-                 and setpoint_publishers >= cfg.startup_min_setpoint_publishers)
+                 and setpoint_publishers >= cfg.startup_min_setpoint_publishers
+                 and diagnostics_subscribers >= cfg.startup_min_diagnostics_subscribers)
         if not ready and waited < cfg.startup_timeout_s:
             return out
         if not ready and self.ready_since is None:
             self._emit(out, Log("warn", (
                 f"startup: after {waited:.1f} s only {outlet_subscribers} outlet subscribers / "
-                f"{setpoint_publishers} setpoint publishers (wanted {cfg.startup_min_outlet_subscribers} / "
-                f"{cfg.startup_min_setpoint_publishers}); starting anyway")))
+                f"{setpoint_publishers} setpoint publishers / {diagnostics_subscribers} diagnostics "
+                f"subscribers (wanted {cfg.startup_min_outlet_subscribers} / "
+                f"{cfg.startup_min_setpoint_publishers} / {cfg.startup_min_diagnostics_subscribers}); "
+                "starting anyway")))
         if self.ready_since is None:
             self.ready_since = self.clock()
         if self.clock() - self.ready_since < cfg.startup_settle_s:

@@ -154,7 +154,8 @@ class PlantNode(Node):
             wanted = (self.config.authority_controller if self.loop.command_mode == "controller"
                       else self.config.authority_operator)
             publishers = sum(ls.name_matches(n, wanted) for n in self._setpoint_publishers())
-        self.loop.on_startup_tick(self.pub_outlet.get_subscription_count(), publishers)
+        self.loop.on_startup_tick(self.pub_outlet.get_subscription_count(), publishers,
+                                  self.count_subscribers(topics.MPC_DIAGNOSTICS))
 
     def _on_report_tick(self):
         self.loop.on_report_tick(self._setpoint_publishers())

@@ -223,6 +223,17 @@ class Graph:
         self.nodes.append(node)
         return node
 
+    def start_spec(self, node, name: Optional[str] = None, hold_signals: bool = True,
+                   env: Optional[Mapping[str, str]] = None, prefix: Sequence[str] = (),
+                   **extra) -> NodeProcess:
+        """Start a node of a graph specification (:class:`sfc_contract.graph.NodeSpec`): its
+        executable with its parameter file and single values (``extra`` on top), under ``name``
+        (default its role). ``hold_signals``, ``env`` and ``prefix`` as for :meth:`start`
+        (every sfc node handles held signals)."""
+        return self.start(name or node.role, node.package, node.executable,
+                          dict(node.parameters, **extra), params_files=node.params_files,
+                          env=env, hold_signals=hold_signals, prefix=prefix)
+
     def node(self, name: str) -> NodeProcess:
         for n in self.nodes:
             if n.name == name:

@@ -1,0 +1,163 @@
+"""The closed-loop node graph, specified once (no ROS import).
+
+Which nodes run, from which package and executable, under which node name, with which parameter
+file of sfc_bringup/config and which single values of the scenario on top, in which order they
+start, and when the run is over. Every way of running the loop reads this one specification:
+
+* the launch file (``ros2 launch sfc_bringup sfc_closed_loop.launch.py``) turns each
+  :class:`NodeSpec` into a launch_ros ``Node`` and shuts down when ``end_role`` exits;
+* ``sfc run`` starts the same executables as processes (``sfc_ros.launcher.Graph``) in
+  ``nodes`` order and stops them with ``stop_last`` signalled after the others;
+* the in-process runner (``sfc_cli.inprocess``) builds the nodes' configurations from the same
+  parameter files and values and drives their ROS-free logic;
+* the sweep's tasks (``sfc_cli.cs2_tasks``) use one of the two above.
+
+Start-up is gated by the plant itself, so it holds however the processes are started (all at
+once by ``ros2 launch``, one after the other by ``sfc run``): it publishes step 0 only once its
+outlet has ``startup_min_outlet_subscribers`` subscribers (the estimator, the recorder, the
+bridge), the commanding controller's setpoint publisher is up (the MPC creates it once its NLP is
+built) and ``/sfc/mpc/diagnostics`` has ``startup_min_diagnostics_subscribers`` subscribers (the
+recorder and the bridge subscribe to a topic once it appears, after the MPC created it), or
+``startup_timeout_s`` passed. The run ends when the plant has published its last step and exits;
+then the others are stopped, the recorder last, so it still records what they send to the end.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import Any, Dict, Mapping, Optional, Tuple
+
+from . import paths
+from .scenario import Scenario
+
+#: role -> (package, executable, ROS node name, parameter file in sfc_bringup/config or '')
+NODE_TABLE: Dict[str, Tuple[str, str, str, str]] = {
+    "bridge": ("sfc_foxglove", "bridge_node", "sfc_foxglove", ""),
+    "recorder": ("sfc_bags", "recorder_node", "sfc_recorder", "recorder.yaml"),
+    "estimator": ("sfc_estimator", "estimator_node", "sfc_estimator", "estimator.yaml"),
+    "mpc": ("sfc_mpc_node", "mpc_node", "sfc_mpc_node", "mpc.yaml"),
+    "open_loop": ("sfc_mpc_node", "open_loop_node", "sfc_open_loop", "open_loop.yaml"),
+    "plant": ("sfc_plant", "plant_node", "sfc_plant", "plant.yaml"),
+}
+#: the roles that command the plant (their node name is the plant's ``authority_controller``)
+CONTROLLER_ROLES = ("mpc", "open_loop")
+#: the start order (a role that is not in a graph is skipped); the plant comes last
+START_ORDER = ("bridge", "recorder", "estimator", "mpc", "open_loop", "plant")
+#: with an open loop the plant waits this long for the answer to a step (the one planning solve
+#: comes first; open_loop.yaml's plan_deadline_s is 120 s)
+OPEN_LOOP_LOCKSTEP_TIMEOUT_S = 180.0
+#: the plant's start-up gating in the closed loop (wall seconds)
+STARTUP_TIMEOUT_S = 120.0
+STARTUP_SETTLE_S = 1.0
+EXIT_LINGER_S = 1.0
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node of the graph: what to run and with which parameters (the file first, then the
+    single values)."""
+
+    role: str
+    package: str
+    executable: str
+    name: str
+    params_file: str                         # absolute path, '' = none
+    parameters: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def params_files(self) -> Tuple[str, ...]:
+        return (self.params_file,) if self.params_file else ()
+
+
+@dataclass(frozen=True)
+class GraphSpec:
+    """The nodes of one run in start order and the end-of-run rule."""
+
+    nodes: Tuple[NodeSpec, ...]
+    scenario: Scenario
+    model_kind: str
+    end_role: str = "plant"                 # the run is over when this node exits
+    stop_last: Tuple[str, ...] = ("recorder",)   # signalled after the others have exited
+
+    def node(self, role: str) -> NodeSpec:
+        for n in self.nodes:
+            if n.role == role:
+                return n
+        raise KeyError(f"no {role!r} node in this graph (roles: {self.roles})")
+
+    @property
+    def roles(self) -> Tuple[str, ...]:
+        return tuple(n.role for n in self.nodes)
+
+    @property
+    def controller(self) -> NodeSpec:
+        return next(n for n in self.nodes if n.role in CONTROLLER_ROLES)
+
+    def has(self, role: str) -> bool:
+        return role in self.roles
+
+    def with_parameters(self, role: str, **values) -> "GraphSpec":
+        """A copy with more single values for one node (e.g. a benchmark's plant seed)."""
+        nodes = tuple(NodeSpec(n.role, n.package, n.executable, n.name, n.params_file,
+                               dict(n.parameters, **values)) if n.role == role else n
+                      for n in self.nodes)
+        return GraphSpec(nodes, self.scenario, self.model_kind, self.end_role, self.stop_last)
+
+
+def config_file(role: str) -> str:
+    """The shipped parameter file of a role ('' for a node without one)."""
+    name = NODE_TABLE[role][3]
+    return str(paths.bringup_file("config", name)) if name else ""
+
+
+def node_spec(role: str, parameters: Mapping[str, Any], params_file: Optional[str] = None) -> NodeSpec:
+    """A node of the table with these single values (and its shipped file unless one is given)."""
+    package, exe, name, _ = NODE_TABLE[role]
+    return NodeSpec(role, package, exe, name, config_file(role) if params_file is None else params_file,
+                    dict(parameters))
+
+
+def closed_loop_graph(scenario: Scenario, model_kind: str, *, model_path: str = "",
+                      output_dir: str = "", record: bool = True, live: bool = False,
+                      live_port: int = 8765, live_address: str = "127.0.0.1",
+                      open_loop: bool = False, authority_key_file: str = "",
+                      params_files: Optional[Mapping[str, str]] = None) -> GraphSpec:
+    """The graph of one experiment: the plant (lockstep, owns /clock), the estimator, the MPC (or
+    with ``open_loop`` the open-loop planner in its place), the recorder writing ``output_dir``
+    when ``record``, the Foxglove bridge when ``live``. ``model_path`` '' = the shipped artifact
+    of ``model_kind`` (FileNotFoundError when it is missing). ``authority_key_file``: the command
+    authority key shared by the plant and the controller ('' = the authority off: development).
+    ``params_files``: role -> parameter file instead of the shipped one."""
+    model_path = model_path or str(paths.model_path(model_kind))
+    if not os.path.isfile(model_path):
+        raise FileNotFoundError(f"surrogate artifact {model_path} not found "
+                                f"(sfc train {model_kind} ... or --model-path / model_path)")
+    files = dict(params_files or {})
+    controller = "open_loop" if open_loop else "mpc"
+    listeners = int(record) + int(live)      # the recorder and the bridge subscribe to every topic
+    plant = dict(scenario.plant_parameters(),
+                 startup_min_outlet_subscribers=1 + listeners,
+                 startup_min_setpoint_publishers=1,
+                 startup_min_diagnostics_subscribers=listeners,
+                 startup_timeout_s=STARTUP_TIMEOUT_S, startup_settle_s=STARTUP_SETTLE_S,
+                 exit_linger_s=EXIT_LINGER_S,
+                 authority_key_file=authority_key_file,
+                 authority_controller=NODE_TABLE[controller][2])
+    if open_loop:
+        plant["lockstep_timeout_s"] = max(scenario.lockstep_timeout_s, OPEN_LOOP_LOCKSTEP_TIMEOUT_S)
+    ctrl = dict(scenario.mpc_parameters(), use_sim_time=True, model_path=model_path,
+                model_kind=model_kind, authority_key_file=authority_key_file)
+    if open_loop:
+        ctrl["plan_steps"] = scenario.control_steps
+    values = {
+        "bridge": {"port": int(live_port), "address": live_address},
+        "recorder": {"output_dir": output_dir},
+        "estimator": {"use_sim_time": True},
+        controller: ctrl,
+        "plant": plant,
+    }
+    wanted = {"bridge": live, "recorder": record}
+    nodes = tuple(node_spec(role, values[role], files.get(role))
+                  for role in START_ORDER if role in values and wanted.get(role, True))
+    return GraphSpec(nodes, scenario, model_kind)
+
