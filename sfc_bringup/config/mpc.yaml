@@ -10,6 +10,7 @@ sfc_mpc_node:
     model_kind: cqr                         # surrogate: nn | cqr | bll
     model_path: ""                          # artifact JSON; empty: the shipped sfc_mpc_node/models/<model_kind>.json
     w_cryst_source: state                   # w_cryst of the NarxState (state) or of the latest /sfc/plant/feed (feed)
+    sample_time_s: 50.0                     # the graph's sample time [s]; the artifact must be trained at it
     force_failure: ""                       # fault injection, settable at run time: non-empty = every solve fails
     authority_key_file: ""                  # command authority key (docs/authority.md); '' = unsigned setpoints
     # --- horizon and scenario tree

@@ -10,6 +10,7 @@ sfc_open_loop:
     model_kind: nn                          # surrogate: nn | cqr | bll (the paper's open loop: nn)
     model_path: ""                          # artifact JSON; empty: the shipped sfc_mpc_node/models/<model_kind>.json
     w_cryst_source: state                   # w_cryst the plan holds: the NarxState's (state) or /sfc/plant/feed's (feed)
+    sample_time_s: 50.0                     # the graph's sample time [s]; the artifact must be trained at it
     plan_steps: 80                          # plan length = horizon of the one solve (sfc run: the scenario's control steps)
     plan_deadline_s: 120.0                  # wall-clock limit of the planning solve [s] (the plant must wait longer)
     authority_key_file: ""                  # command authority key (docs/authority.md); '' = unsigned setpoints

@@ -23,12 +23,12 @@ import re
 import subprocess
 import tempfile
 
+from sfc_contract.narx import SAMPLE_TIME_S
 from sfc_contract.paths import bringup_file
 from sfc_ros.launcher import Graph, allocate_domain, release_domain
 
 _THROUGHPUT = re.compile(r"throughput: (\d+) steps in ([0-9.]+) s wall")
 _MISSES = re.compile(r"\(misses (\d+), refused (\d+)\)")
-SAMPLE_TIME_S = 50.0
 
 #: single values on top of the bringup parameter files, both runs
 PLANT_COMMON = {"initial_state": "steady", "startup_min_outlet_subscribers": 1,

@@ -146,13 +146,14 @@ def closed_loop_graph(scenario: Scenario, model_kind: str, *, model_path: str = 
     if open_loop:
         plant["lockstep_timeout_s"] = max(scenario.lockstep_timeout_s, OPEN_LOOP_LOCKSTEP_TIMEOUT_S)
     ctrl = dict(scenario.mpc_parameters(), use_sim_time=True, model_path=model_path,
-                model_kind=model_kind, authority_key_file=authority_key_file)
+                model_kind=model_kind, sample_time_s=float(scenario.sample_time_s),
+                authority_key_file=authority_key_file)
     if open_loop:
         ctrl["plan_steps"] = scenario.control_steps
     values = {
         "bridge": {"port": int(live_port), "address": live_address},
         "recorder": {"output_dir": output_dir},
-        "estimator": {"use_sim_time": True},
+        "estimator": {"use_sim_time": True, "sample_time_s": float(scenario.sample_time_s)},
         controller: ctrl,
         "plant": plant,
     }

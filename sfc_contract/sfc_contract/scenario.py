@@ -33,7 +33,7 @@ from typing import Any, Dict, Mapping, Tuple
 
 from . import paths
 from .narx import LAG, SAMPLE_TIME_S
-from .window import FLOW_WINDOW_M3S, NOMINAL_FLOWS_M3S, NOMINAL_W_CRYST, W_CRYST_WINDOW
+from .window import D90_MAX_M, FLOW_WINDOW_M3S, NOMINAL_FLOWS_M3S, NOMINAL_W_CRYST, W_CRYST_WINDOW
 from .yamlio import load_yaml
 
 #: the scenario ``sfc run`` and the launch file use when none is named
@@ -58,7 +58,7 @@ class Scenario:
     initial_flows: Mapping[str, float] = field(default_factory=lambda: dict(NOMINAL_FLOWS_M3S))
     w_cryst: float = NOMINAL_W_CRYST
     w_cryst_schedule: Tuple[WCrystChange, ...] = ()
-    d90_max_m: float = 6.0e-4
+    d90_max_m: float = D90_MAX_M
     mpc: Mapping[str, Any] = field(default_factory=dict)
     source: str = ""
 

@@ -27,6 +27,10 @@ INPUT_WINDOW = MappingProxyType({**FLOW_WINDOW_M3S, "w_cryst": W_CRYST_WINDOW})
 INPUT_LO = np.array([INPUT_WINDOW[n][0] for n in INPUT_NAMES])
 INPUT_HI = np.array([INPUT_WINDOW[n][1] for n in INPUT_NAMES])
 
+#: the product's crystal size limit, d90 <= 600 um (the paper's case studies; the default of every
+#: scenario and of the MPC's soft constraint)
+D90_MAX_M = 600e-6
+
 #: the nominal operating point: 20 / 20 / 600 mL/min, w_cryst 0.01
 NOMINAL_FLOWS_M3S = MappingProxyType({
     "q_pm_m3s": 20.0 * M3S_PER_ML_MIN,

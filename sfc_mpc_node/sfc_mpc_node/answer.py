@@ -15,10 +15,11 @@ from dataclasses import dataclass
 from typing import Any, Dict, Hashable, List, Optional, Sequence, Tuple
 
 from sfc_contract import narx
+from sfc_contract.narx import DECISION_NAMES, WIRE_FLOW_NAMES
 from sfc_contract.units import m3s_to_ml_min
 
 from .mpc import MpcConfig, MpcController, MultiStageMpc
-from .node_config import MpcNodeConfig
+from .node_config import MpcNodeConfig, check_artifact
 
 SOURCE_MPC = "mpc"
 SOURCE_FALLBACK = "fallback"
@@ -71,9 +72,7 @@ class StateAnswerer:
 
         path = node_cfg.artifact_path()
         art = artifact if artifact is not None else load_artifact(path)
-        if art.kind != node_cfg.model_kind:
-            raise ValueError(f"model_path {path} holds a {art.kind!r} artifact, "
-                             f"model_kind is {node_cfg.model_kind!r}")
+        check_artifact(art, node_cfg.model_kind, node_cfg.sample_time_s, path)
         return cls(MultiStageMpc.from_artifact(art, cfg), cfg, node_cfg)
 
     # ------------------------------------------------------------------------------ inputs
@@ -122,7 +121,8 @@ class StateAnswerer:
             dec.fallback_reason = "malformed NarxState"
         self.n_solves += 1
         q = self.ctrl.clip(dec.q_m3s)          # clip again: never out of bounds, never NaN
-        q_pm, q_tm, q_air = float(q[0]), float(q[1]), float(q[2])     # decision order pm, tm, air
+        flows = dict(zip(DECISION_NAMES, map(float, q)))              # by name: no index order
+        q_pm, q_air, q_tm = (flows[n] for n in WIRE_FLOW_NAMES)
         d90 = dec.predicted_d90_m
         diagnostics = {
             "step": int(step), "model_kind": self.kind, "success": bool(dec.success),

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 from sfc_contract import paths
 from sfc_contract.config import check_value, param, param_specs
+from sfc_contract.narx import SAMPLE_TIME_S
 
 from .surrogate.artifact import KINDS
 
@@ -23,6 +24,8 @@ class MpcNodeConfig:
     model_path: str = param("", "surrogate artifact JSON (empty: the shipped sfc_mpc_node/models/<model_kind>.json)")
     w_cryst_source: str = param("state", "w_cryst used: the NarxState's or the latest /sfc/plant/feed",
                                 choices=W_CRYST_SOURCES)
+    sample_time_s: float = param(SAMPLE_TIME_S, "the graph's sample time [s] (the scenario's): the artifact "
+                                 "must have been trained at it", lo=1.0, hi=3600.0)
     force_failure: str = param("", "fault injection, settable at run time: non-empty = every solve is treated "
                                "as failed with this reason", read_only=False)
     authority_key_file: str = param(
@@ -38,3 +41,14 @@ class MpcNodeConfig:
     def artifact_path(self) -> str:
         """The artifact to load: ``model_path``, else the shipped one of ``model_kind``."""
         return self.model_path or str(paths.model_path(self.model_kind))
+
+
+def check_artifact(art, model_kind: str, sample_time_s: float, path: str) -> None:
+    """The loaded artifact fits the node: its kind is ``model_kind`` and it was trained at the
+    graph's sample time. ValueError naming the file and both values."""
+    if art.kind != model_kind:
+        raise ValueError(f"model_path {path} holds a {art.kind!r} artifact, model_kind is {model_kind!r}")
+    if abs(float(art.sample_time_s) - float(sample_time_s)) > 1e-9:
+        raise ValueError(f"model_path {path}: the surrogate was trained at a sample time of "
+                         f"{float(art.sample_time_s):g} s, the graph runs at sample_time_s = "
+                         f"{float(sample_time_s):g} s")

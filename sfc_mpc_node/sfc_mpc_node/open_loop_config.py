@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 from sfc_contract import paths
 from sfc_contract.config import check_value, param, param_specs
+from sfc_contract.narx import SAMPLE_TIME_S
 
 from .node_config import W_CRYST_SOURCES
 from .surrogate.artifact import KINDS
@@ -26,6 +27,8 @@ class OpenLoopNodeConfig:
     model_path: str = param("", "surrogate artifact JSON (empty: the shipped sfc_mpc_node/models/<model_kind>.json)")
     w_cryst_source: str = param("state", "w_cryst the plan holds: the NarxState's or the latest /sfc/plant/feed",
                                 choices=W_CRYST_SOURCES)
+    sample_time_s: float = param(SAMPLE_TIME_S, "the graph's sample time [s] (the scenario's): the artifact "
+                                 "must have been trained at it", lo=1.0, hi=3600.0)
     plan_steps: int = param(80, "plan length = the horizon of the one solve [samples]: the run's control steps "
                             "(sfc run sets the scenario's)", lo=1, hi=MAX_PLAN_STEPS)
     plan_deadline_s: float = param(120.0, "wall-clock limit of the one planning solve [s] (replaces deadline_s; "

@@ -38,12 +38,14 @@ try:
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
+    from sfc_contract.narx import DECISION_NAMES, WIRE_FLOW_NAMES
     from sfc_contract.units import m3s_to_ml_min
     from sfc_interfaces.msg import FeedCondition, FlowSetpoint, MpcDiagnostics, NarxState
     from sfc_mpc_node.answer import narx_state
     from sfc_mpc_node.mpc import MpcConfig, MultiStageMpc
     from sfc_mpc_node.mpc.open_loop import OpenLoopController
     from sfc_mpc_node.mpc_node import _sim_time_given
+    from sfc_mpc_node.node_config import check_artifact
     from sfc_mpc_node.open_loop_config import OpenLoopNodeConfig
     from sfc_mpc_node.surrogate import load_artifact
     from sfc_ros import topics
@@ -59,12 +61,13 @@ NODE_NAME = "sfc_open_loop"
 
 
 def setpoint_message(answering: NarxState, q, fallback: bool) -> FlowSetpoint:
-    """The FlowSetpoint answering a NarxState message with flows q (NARX order q_pm, q_tm, q_air)."""
+    """The FlowSetpoint answering a NarxState message with flows q (decision order, DECISION_NAMES)."""
     sp = FlowSetpoint()
     sp.header.stamp = answering.header.stamp
     sp.header.frame_id = NODE_NAME
     sp.step = int(answering.step)
-    sp.q_pm_m3s, sp.q_tm_m3s, sp.q_air_m3s = float(q[0]), float(q[1]), float(q[2])
+    for name, value in zip(DECISION_NAMES, q):       # by name: no index order
+        setattr(sp, name, float(value))
     sp.source = FlowSetpoint.SOURCE_FALLBACK if fallback else FlowSetpoint.SOURCE_MPC
     return sp
 
@@ -79,8 +82,7 @@ class OpenLoopNode(Node):
         self.cfg = mpc_cfg.replace(horizon=self.node_cfg.plan_steps, deadline_s=self.node_cfg.plan_deadline_s)
         kind, path = self.node_cfg.model_kind, self.node_cfg.artifact_path()
         art = load_artifact(path)
-        if art.kind != kind:
-            raise ValueError(f"model_path {path} holds a {art.kind!r} artifact, model_kind is {kind!r}")
+        check_artifact(art, kind, self.node_cfg.sample_time_s, path)
         self.kind = kind
         self.w_source = self.node_cfg.w_cryst_source
         self.signer = setpoint_signer(self, self.node_cfg.authority_key_file)   # docs/authority.md
@@ -153,8 +155,8 @@ class OpenLoopNode(Node):
         self.pub_diag.publish(dm)
         if dec.fallback and self.ctrl.plan is not None:
             self.get_logger().warn(f"step {msg.step}: fallback ({dec.fallback_reason}) -> "
-                                   f"{m3s_to_ml_min(q[0]):.2f}/{m3s_to_ml_min(q[2]):.2f}/{m3s_to_ml_min(q[1]):.2f} "
-                                   "mL/min (pm/air/tm)")
+                                   + "/".join(f"{m3s_to_ml_min(getattr(sp, n)):.2f}" for n in WIRE_FLOW_NAMES)
+                                   + " mL/min (pm/air/tm)")
 
 
 def main(args=None):

@@ -31,8 +31,7 @@ import numpy as np
 from sfc_contract.narx import INPUT_NAMES, OUTPUT_NAMES
 from sfc_contract.narx import SAMPLE_TIME_S as SAMPLE_S
 from sfc_contract.units import M3S_PER_ML_MIN as ML_MIN
-
-D90_MAX_M = 600e-6
+from sfc_contract.window import D90_MAX_M
 
 # topic -> (type, durability) ; all reliable
 TOPICS = {

@@ -32,7 +32,7 @@ from typing import Any, Dict, Optional, Tuple
 
 from sfc_contract.config import check_value, param, param_specs
 from sfc_contract.narx import DECISION_NAMES, OUTPUT_NAMES
-from sfc_contract.window import FLOW_WINDOW_M3S, NOMINAL_FLOWS_M3S
+from sfc_contract.window import D90_MAX_M, FLOW_WINDOW_M3S, NOMINAL_FLOWS_M3S
 
 SOLVERS = ("ipopt", "sqpmethod")
 SHOOTING = ("multiple", "lifted", "single")
@@ -85,7 +85,7 @@ class MpcConfig:
     rho_pm_kgm3: float = param(1000.0, "process medium density [kg/m^3]", lo=1.0, hi=1e5)
     rho_tm_kgm3: float = param(1000.0, "tempering medium density [kg/m^3]", lo=1.0, hi=1e5)
     # --- constraints -----------------------------------------------------------------------------
-    d90_max_m: float = param(600e-6, "soft upper bound on d90 [m]", lo=1e-6, hi=1e-2)
+    d90_max_m: float = param(D90_MAX_M, "soft upper bound on d90 [m]", lo=1e-6, hi=1e-2)
     slack_penalty: float = param(1e7, "L1 penalty per metre of d90 violation, per scenario and step [1/m]",
                                  lo=0.0, hi=BIG)
     # the input box: the operating window

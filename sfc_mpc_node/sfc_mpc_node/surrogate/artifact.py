@@ -240,8 +240,9 @@ def validate(art: SurrogateArtifact) -> None:
         _fail(src, f"kind must be one of {KINDS}, got {art.kind!r}")
     if int(art.lag) != LAG:
         _fail(src, f"lag must be {LAG} (NARX convention), got {art.lag}")
-    if abs(float(art.sample_time_s) - SAMPLE_TIME_S) > 1e-9:
-        _fail(src, f"sample_time_s must be {SAMPLE_TIME_S}, got {art.sample_time_s}")
+    st = art.sample_time_s
+    if isinstance(st, bool) or not isinstance(st, (int, float)) or not math.isfinite(st) or st <= 0:
+        _fail(src, f"sample_time_s must be a positive number of seconds, got {st!r}")
     if tuple(art.y_names) != OUTPUT_NAMES:
         _fail(src, f"y_names must be {list(OUTPUT_NAMES)}, got {list(art.y_names)}")
     if tuple(art.u_names) != INPUT_NAMES:
