@@ -31,7 +31,7 @@ def steady_file(tmp_path_factory):
 
     sim, converged = steady_state_simulator(PlantParams(), SEED, PlantInputs.nominal())
     assert converged
-    path = tmp_path_factory.mktemp("authority") / "steady.pkl"
+    path = tmp_path_factory.mktemp("authority") / "steady.npz"
     sim.save_state(str(path))
     return str(path)
 

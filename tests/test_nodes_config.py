@@ -6,7 +6,8 @@
 * the files load into the real nodes (rclpy silently ignores unknown keys, so a typo would
   otherwise go unnoticed), on a private domain;
 * array parameters with an empty default take values from the command line ([1950.0] and [1950]);
-* a malformed model parameter file stops the plant with one line naming the file and exit code 2.
+* a malformed model parameter file, or an old pickle state file as initial_state, stops the plant
+  with one line naming the file and exit code 2.
 """
 import pytest
 
@@ -139,3 +140,21 @@ def test_malformed_model_params_file_is_one_line_and_exit_code_2(ros_available, 
     lines = text.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in text, text
     assert lines[0].startswith(f"sfc_plant: configuration error: model parameters {bad}: malformed YAML at line")
+
+
+@pytest.mark.ros
+def test_pickle_initial_state_is_one_line_and_exit_code_2(ros_available, ros_domain, tmp_path):
+    import pickle
+
+    from sfc_ros.launcher import Graph
+
+    old = tmp_path / "steady.pkl"
+    old.write_bytes(pickle.dumps({"format": "sfc-sim-state", "version": 1}))
+    with Graph(ros_domain, str(tmp_path / "logs")) as graph:
+        node = graph.start("plant", "sfc_plant", "plant_node", params={"initial_state": str(old)})
+        rc = node.wait(timeout=60)
+        text = node.output()
+    assert rc == 2, text
+    lines = text.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in text, text
+    assert lines[0].startswith(f"sfc_plant: configuration error: {old}: a pickle simulator state"), text

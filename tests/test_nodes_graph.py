@@ -160,7 +160,7 @@ def steady_file(tmp_path_factory):
 
     sim, converged = steady_state_simulator(PlantParams(), SEED, PlantInputs.nominal())
     assert converged
-    path = tmp_path_factory.mktemp("plant") / "steady.pkl"
+    path = tmp_path_factory.mktemp("plant") / "steady.npz"
     sim.save_state(str(path))
     return str(path)
 

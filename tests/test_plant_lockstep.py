@@ -36,7 +36,7 @@ class FakeClock:
 def steady_file(tmp_path_factory):
     sim, converged = steady_state_simulator(PlantParams(), SEED, PlantInputs.nominal())
     assert converged
-    path = tmp_path_factory.mktemp("lockstep") / "steady.pkl"
+    path = tmp_path_factory.mktemp("lockstep") / "steady.npz"
     sim.save_state(str(path))
     return str(path)
 
@@ -269,7 +269,7 @@ def test_actions_are_delivered_as_they_happen(steady_file):
 
 def test_outlet_problems_and_feed_changes_are_reported(steady_file, tmp_path):
     # an empty tube has no outlet crystals yet: step 0 goes out as is, with a warning
-    fresh = tmp_path / "fresh.pkl"
+    fresh = tmp_path / "fresh.npz"
     Simulator(PlantParams(), seed=SEED).save_state(str(fresh))
     loop, clock = make_loop(str(fresh))
     s0 = samples(loop.on_startup_tick(0, 0))[0]

@@ -130,7 +130,7 @@ def test_deterministic_with_seed():
 def test_state_save_restore_reproduces_continuation(tmp_path):
     sim = Simulator(PlantParams(), seed=3)
     _trajectory(sim, 12)
-    f = tmp_path / "state.pkl"
+    f = tmp_path / "state.npz"
     sim.save_state(f)
     mem = sim.get_state()
     cont = _trajectory(sim, 20)
@@ -142,6 +142,52 @@ def test_state_save_restore_reproduces_continuation(tmp_path):
     assert np.array_equal(_trajectory(other, 20), cont, equal_nan=True)
     with pytest.raises(ValueError, match="parameters differ"):
         Simulator(PlantParams(dt_s=2.0)).set_state(mem)
+
+
+def test_state_file_is_plain_data_with_a_schema_version(tmp_path):
+    """An .npz archive of plain arrays and one JSON document: it loads with allow_pickle=False,
+    every array is numeric, and a state with no outlet yet (NaN quantities) restores too."""
+    import json
+
+    fresh = Simulator(PlantParams(), seed=5)
+    fresh.outlet()                                    # a measurement cache with NaN quantiles
+    f = tmp_path / "fresh"                            # no '.npz' added to the name given
+    fresh.save_state(f)
+    assert f.read_bytes()[:4] == b"PK\x03\x04"
+    with np.load(f, allow_pickle=False) as z:
+        meta = json.loads(str(z["meta"][()]))
+        assert all(z[k].dtype.kind in "fiu" for k in z.files if k != "meta")
+    assert (meta["format"], meta["version"]) == ("sfc-sim-state", 2)
+    assert meta["params"] == PlantParams().to_dict() and meta["seed"] == 5
+    restored = Simulator.load_state(f)
+    assert np.array_equal(_trajectory(restored, 15), _trajectory(fresh, 15), equal_nan=True)
+
+
+def test_old_pickle_and_foreign_state_files_are_refused_without_running_them(tmp_path):
+    import pickle
+
+    marker = tmp_path / "ran"
+
+    class Payload:                # what an old (or a crafted) pickle can do when it is loaded
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    old = tmp_path / "old.pkl"
+    old.write_bytes(pickle.dumps({"format": "sfc-sim-state", "version": 1, "x": Payload()}))
+    with pytest.raises(ValueError) as err:
+        Simulator.load_state(old)
+    text = str(err.value)
+    assert text.startswith(f"{old}: a pickle simulator state") and "\n" not in text
+    assert "sfc simulate --save-state" in text
+    assert not marker.exists()
+    junk = tmp_path / "junk.npz"
+    junk.write_text("t_s,x\n")
+    with pytest.raises(ValueError, match=f"^{junk}: not an sfc simulator state file"):
+        Simulator.load_state(junk)
+    other = tmp_path / "other.npz"
+    np.savez(other, a=np.zeros(3))
+    with pytest.raises(ValueError, match=f"^{other}: not a readable sfc simulator state file"):
+        Simulator.load_state(other)
 
 
 def test_outlet_fields_and_histogram():

@@ -50,7 +50,7 @@ def test_simulate_schedule(tmp_path):
 def test_simulate_from_steady_state_and_saved_state(tmp_path):
     f = _write(tmp_path, [ROW0])
     out = tmp_path / "o.csv"
-    st = tmp_path / "s.pkl"
+    st = tmp_path / "s.npz"
     assert main(["--inputs", str(f), "--output", str(out), "--duration", "100", "--steady-state",
                  "--save-state", str(st), "--no-progress"]) == 0
     r = _read(out)
@@ -59,6 +59,18 @@ def test_simulate_from_steady_state_and_saved_state(tmp_path):
     assert main(["--inputs", str(f), "--output", str(out2), "--duration", "100", "--state", str(st),
                  "--no-progress"]) == 0
     assert float(_read(out2)[0]["t_pm_k"]) == float(r[-1]["t_pm_k"])
+
+
+def test_old_pickle_state_is_one_line_and_exit_2(tmp_path, capsys):
+    import pickle
+
+    f = _write(tmp_path, [ROW0])
+    old = tmp_path / "old.pkl"
+    old.write_bytes(pickle.dumps({"format": "sfc-sim-state", "version": 1}))
+    assert main(["--inputs", str(f), "--output", str(tmp_path / "o.csv"), "--state", str(old),
+                 "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"sfc simulate: error: {old}: a pickle simulator state")
 
 
 @pytest.mark.parametrize("rows, header, word", [

@@ -198,11 +198,7 @@ def load_simulator(path: str):
 
     if not os.path.isfile(path):
         raise FileNotFoundError(f"initial_state: saved state file {path!r} does not exist")
-    sim = Simulator.load_state(path)
-    if not isinstance(sim, Simulator):  # load_state may return a state dict
-        raise TypeError(f"Simulator.load_state({path!r}) returned {type(sim).__name__}, "
-                        "expected a Simulator")
-    return sim
+    return Simulator.load_state(path)
 
 
 class PlantRunner:

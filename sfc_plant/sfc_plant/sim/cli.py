@@ -112,7 +112,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--steady-state", action="store_true",
                     help="start from steady state under the first row's inputs")
     ap.add_argument("--state", default=None, help="start from this saved simulator state")
-    ap.add_argument("--save-state", default=None, help="write the final simulator state here")
+    ap.add_argument("--save-state", default=None,
+                    help="write the final simulator state here (an .npz archive, no pickle)")
     ap.add_argument("--force", action="store_true", help="replace existing output files")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap

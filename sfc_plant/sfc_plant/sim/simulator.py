@@ -65,8 +65,8 @@ stays flat. No Python loop over slugs or particles in a step; the only loop is o
 """
 from __future__ import annotations
 
+import json
 import math
-import pickle
 from dataclasses import dataclass, fields
 from typing import Optional
 
@@ -81,7 +81,9 @@ from .tempering import TemperingMedium
 __all__ = ["Simulator", "Outlet", "solubility", "growth_rate"]
 
 STATE_FORMAT = "sfc-sim-state"
-STATE_VERSION = 1
+STATE_VERSION = 2          # 2: .npz arrays + one JSON document (1 was a pickle, refused)
+_ZIP_MAGIC = b"PK\x03\x04"
+_PICKLE_MAGIC = b"\x80"
 
 
 def solubility(params: PlantParams, t_k):
@@ -545,7 +547,7 @@ class Simulator:
 
     # ------------------------------------------------------------------ state
     def get_state(self) -> dict:
-        """Full state as a picklable dict (includes both generators' states)."""
+        """Full state as a dict of plain values and arrays (includes both generators' states)."""
         lo, hi = self.s_lo, self.s_hi
         starts = self._s_pstart[lo:hi]
         ends = self._s_pend[lo:hi]
@@ -620,17 +622,95 @@ class Simulator:
         self._hydro_key = None
 
     def save_state(self, path) -> None:
-        """Write the state (and parameters) to a pickle file."""
-        with open(path, "wb") as fh:
-            pickle.dump(self.get_state(), fh, protocol=pickle.HIGHEST_PROTOCOL)
+        """Write the state (and parameters) to ``path`` as a plain NumPy ``.npz`` archive: every
+        array as an array, everything else (format, version, parameters, generator states, scalars)
+        as one JSON document in the entry ``meta``. Nothing in it is executable: :meth:`load_state`
+        reads it with ``allow_pickle=False``."""
+        st = self.get_state()
+        out_set, out_t_pm, out_c, out_l, out_ratio, out_version = st["out"]
+        meas_version, mc = st["meas"]
+        meta = {
+            "format": STATE_FORMAT, "version": STATE_VERSION,
+            "params": st["params"], "seed": int(st["seed"]),
+            "time_s": float(st["time_s"]), "step_count": int(st["step_count"]),
+            "rng": st["rng"], "rng_meas": st["rng_meas"],
+            "tm_ledger": [float(x) for x in st["tm_ledger"]],
+            "pm_ledger": [float(x) for x in st["pm_ledger"]],
+            "n_agg_events": int(st["n_agg_events"]),
+            "out_set": bool(out_set), "out_version": int(out_version),
+            "meas_version": int(meas_version),
+            "meas_particle_count": None if mc is None else int(mc[3]),
+            "last_inputs": st["last_inputs"],
+        }
+        arrays = {"slug_" + f: np.asarray(v, dtype=float) for f, v in st["slugs"].items()}
+        arrays.update(
+            slug_counts=np.asarray(st["slug_counts"], dtype=np.int64),
+            particles=np.asarray(st["particles"], dtype=float),
+            tm_t=np.asarray(st["tm_t"], dtype=float),
+            # may hold NaN (no outlet yet), so arrays rather than JSON numbers
+            out_values=np.array([out_t_pm, out_c, out_ratio], dtype=float),
+            out_l=np.asarray(out_l, dtype=float))
+        if mc is not None:
+            arrays["meas_quantiles_m"] = np.array(mc[:3], dtype=float)
+            arrays["meas_counts"] = np.asarray(mc[4], dtype=float)
+        arrays["meta"] = np.array(json.dumps(meta, allow_nan=False, sort_keys=True))
+        with open(path, "wb") as fh:     # a file object: np.savez adds no '.npz' to the name
+            np.savez(fh, **arrays)
+
+    @staticmethod
+    def read_state_file(path) -> dict:
+        """The state dict (as :meth:`get_state` gives it) stored in ``path`` by :meth:`save_state`;
+        ValueError with one line naming the file for anything else, an old pickle file included."""
+        with open(path, "rb") as fh:
+            head = fh.read(4)
+        if head.startswith(_PICKLE_MAGIC):
+            raise ValueError(f"{path}: a pickle simulator state (written by an older sfc) is not "
+                             "loaded, since loading a pickle runs code from the file; save the state "
+                             "again (sfc simulate --save-state FILE)")
+        if head != _ZIP_MAGIC:
+            raise ValueError(f"{path}: not an sfc simulator state file (expected the .npz archive "
+                             "Simulator.save_state writes)")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+            meta = json.loads(str(arrays.pop("meta")[()]))
+        except (KeyError, ValueError, OSError) as exc:
+            raise ValueError(f"{path}: not a readable sfc simulator state file ({exc})") from None
+        if not isinstance(meta, dict) or meta.get("format") != STATE_FORMAT:
+            raise ValueError(f"{path}: not an sfc simulator state file (format "
+                             f"{meta.get('format') if isinstance(meta, dict) else None!r})")
+        if meta.get("version") != STATE_VERSION:
+            raise ValueError(f"{path}: simulator state version {meta.get('version')!r}, this sfc "
+                             f"reads version {STATE_VERSION}; save the state again")
+        try:
+            out_t_pm, out_c, out_ratio = (float(x) for x in arrays["out_values"])
+            mc = None
+            if meta["meas_particle_count"] is not None:
+                q = [float(x) for x in arrays["meas_quantiles_m"]]
+                mc = (q[0], q[1], q[2], int(meta["meas_particle_count"]), arrays["meas_counts"])
+            return {
+                "format": STATE_FORMAT, "version": STATE_VERSION,
+                "params": meta["params"], "seed": int(meta["seed"]),
+                "time_s": float(meta["time_s"]), "step_count": int(meta["step_count"]),
+                "rng": meta["rng"], "rng_meas": meta["rng_meas"],
+                "slugs": {f: arrays["slug_" + f] for f in _SLUG_F},
+                "slug_counts": arrays["slug_counts"], "particles": arrays["particles"],
+                "tm_t": arrays["tm_t"],
+                "tm_ledger": tuple(meta["tm_ledger"]), "pm_ledger": tuple(meta["pm_ledger"]),
+                "n_agg_events": int(meta["n_agg_events"]),
+                "out": (bool(meta["out_set"]), out_t_pm, out_c, arrays["out_l"], out_ratio,
+                        int(meta["out_version"])),
+                "meas": (int(meta["meas_version"]), mc),
+                "last_inputs": meta["last_inputs"],
+            }
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"{path}: incomplete sfc simulator state file (missing or bad {exc})") \
+                from None
 
     @classmethod
     def load_state(cls, path) -> "Simulator":
-        """A new simulator with the parameters and state stored in ``path``."""
-        with open(path, "rb") as fh:
-            st = pickle.load(fh)
-        if not isinstance(st, dict) or st.get("format") != STATE_FORMAT:
-            raise ValueError(f"{path}: not an sfc simulator state file")
-        sim = cls(PlantParams.from_dict(st["params"], source=str(path)), seed=int(st.get("seed", 0)))
+        """A new simulator with the parameters and state stored in ``path`` (:meth:`save_state`)."""
+        st = cls.read_state_file(path)
+        sim = cls(PlantParams.from_dict(st["params"], source=str(path)), seed=st["seed"])
         sim.set_state(st)
         return sim
