@@ -353,11 +353,6 @@ class BagReader:
         for m in self.messages(topics, start_ns, end_ns):
             yield m, self.decode(m)
 
-    def summary_line(self) -> str:
-        state = "complete" if self.complete else f"TRUNCATED ({self.problem})"
-        return (f"{self.path}: {self.message_count} messages on {len(self.topics)} topics over "
-                f"{self.duration_ns / 1e9:.3f} s, {state}")
-
 
 def open_bag(path, **kw) -> BagReader:
     """Open a bag or raise BagError (one line). Unexpected failures are wrapped too."""

@@ -231,6 +231,3 @@ class Scaler:
 
     def transform(self, A):
         return (A - self.mean) / self.std
-
-    def inverse(self, A):
-        return A * self.std + self.mean

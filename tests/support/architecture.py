@@ -17,7 +17,7 @@ from typing import Dict, Iterable, List, Optional, Set
 #: the packages of this repository (their Python module has the package's name)
 REPO_PACKAGES = frozenset({
     "sfc_contract", "sfc_ros", "sfc_plant", "sfc_estimator", "sfc_mpc_node", "sfc_training",
-    "sfc_bags", "sfc_bringup", "sfc_testing", "sfc_interfaces",
+    "sfc_bags", "sfc_bringup", "sfc_testing", "sfc_interfaces", "sfc_foxglove",
 })
 
 #: ROS 2 packages a Python module of the same name comes from (declared under that name)

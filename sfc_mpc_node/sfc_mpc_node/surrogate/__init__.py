@@ -76,7 +76,6 @@ from .artifact import (
     artifact_from_dict,
     gelu_np,
     load_artifact,
-    models_dir,
     save_artifact,
     validate,
 )
@@ -84,7 +83,7 @@ from .casadi_builder import build_casadi, evaluate_casadi, gelu_ca
 
 __all__ = [
     "FORMAT", "VERSION", "KINDS", "LAG", "N_U", "N_X", "N_Y", "SAMPLE_TIME_S", "INPUT_NAMES",
-    "OUTPUT_NAMES", "Dense", "MLP", "SurrogateArtifact", "artifact_from_dict", "models_dir", "gelu_np",
+    "OUTPUT_NAMES", "Dense", "MLP", "SurrogateArtifact", "artifact_from_dict", "gelu_np",
     "load_artifact", "save_artifact", "validate", "x_names", "build_casadi", "evaluate_casadi", "gelu_ca",
     "build_narx", "regressor", "shift_regressor",
 ]

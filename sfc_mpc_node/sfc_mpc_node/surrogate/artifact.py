@@ -14,8 +14,8 @@ from typing import Any, Dict, Optional, Tuple
 
 import numpy as np
 
-from sfc_contract import paths
 from sfc_contract.narx import INPUT_NAMES, LAG, N_U, N_X, N_Y, OUTPUT_NAMES, SAMPLE_TIME_S, x_names
+from sfc_contract.outputs import atomic_file
 
 try:  # exact erf, vectorised
     from scipy.special import erf as _erf
@@ -29,7 +29,7 @@ ACTIVATIONS = ("gelu", "linear")
 # the contract's NARX names, re-exported for the surrogate's users
 __all__ = ["FORMAT", "VERSION", "KINDS", "ACTIVATIONS", "LAG", "SAMPLE_TIME_S", "N_U", "N_X", "N_Y",
            "OUTPUT_NAMES", "INPUT_NAMES", "x_names", "Dense", "MLP", "SurrogateArtifact", "gelu_np",
-           "validate", "artifact_from_dict", "load_artifact", "save_artifact", "models_dir"]
+           "validate", "artifact_from_dict", "load_artifact", "save_artifact"]
 
 # which networks each kind carries (name -> required output width; None = any hidden width)
 _NETS = {
@@ -411,24 +411,11 @@ def save_artifact(art: SurrogateArtifact, path) -> str:
     validate(art)
     d = art.to_json()
     text = json.dumps(d, allow_nan=False, separators=(",", ":"))
-    d_dir = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d_dir, exist_ok=True)
-    tmp = path + ".tmp"
-    try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:           # disk full, Ctrl-C: no partial file left behind
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    # replaces an existing file (the caller decides, e.g. sfc train --force); disk full, Ctrl-C:
+    # no partial file left behind
+    with atomic_file(path, force=True) as tmp, open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(text)
+        fh.write("\n")
     art.source = path
     return path
-
-
-def models_dir() -> str:
-    """The shipped artifacts' directory: ``sfc_contract.paths.models_dir()`` as a string (an alias
-    kept for the training pipeline's imports; new code calls the contract)."""
-    return str(paths.models_dir())
 

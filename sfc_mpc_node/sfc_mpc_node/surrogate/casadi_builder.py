@@ -38,12 +38,6 @@ def mlp_tail(net: MLP, z):
     return a
 
 
-def mlp_ca(net: MLP, a):
-    """The whole MLP on (scaled) inputs ``a``."""
-    first = net.layers[0]
-    return mlp_tail(net, ca.mtimes(ca.DM(first.W), a) + ca.DM(first.b))
-
-
 def lifted_first_layer(art: SurrogateArtifact, name: str) -> Tuple[np.ndarray, np.ndarray]:
     """(A, c) with ``A x + c`` = the first affine map of net ``name`` on the UNSCALED regressor x
     (the input scaling xs = (x - mean) / std folded in)."""

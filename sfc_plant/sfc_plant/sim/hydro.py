@@ -62,10 +62,6 @@ class Hydro:
         """Liquid volume fraction at the inlet, the slug correlation's eps0."""
         return self.q_pm_m3s / (self.q_pm_m3s + self.q_air_m3s)
 
-    @property
-    def u_out_ms(self) -> float:
-        return float(self.velocity(np.array([self.length_m]))[0])
-
     def residence_time_s(self) -> float:
         """Exact residence time of a point moving with v(z) (closed-form integral of dz/v)."""
         # v(z) = (Q_PM + Q_air p_in/p)/A, p = p_in - dp z/L; dz = -(L/dp) dp

@@ -287,9 +287,6 @@ class PlantInputs:
         for name in ("t_pm_in_k", "t_tm_in_k"):
             need(273.15 <= getattr(self, name) <= 373.15, name, "must be liquid water, 273.15..373.15 K")
 
-    def as_tuple(self) -> tuple:
-        return tuple(getattr(self, f.name) for f in fields(self))
-
     def to_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
