@@ -81,11 +81,22 @@ def pinball(torch, pred, y, tau):
 
 def _fit(torch, params, batch_loss: Callable, val_loss: Callable, n_train: int, cfg: TrainConfig,
          seed: int, batch_size: int, lr: float, tag: str, state_of: Callable, load_state: Callable):
-    """Adam + mini-batches + plateau lr decay + early stopping; returns a training log dict."""
+    """Adam + mini-batches + plateau lr decay (torch's ReduceLROnPlateau) + early stopping; returns
+    a training log dict.
+
+    The plateau rule: an epoch improves when its validation loss is below best * (1 - 1e-9); after
+    ``lr_patience`` epochs in a row without improvement the learning rate is multiplied by
+    ``lr_decay`` and the count starts again. ``patience=lr_patience - 1`` because the scheduler
+    decays once the count *exceeds* its patience; ``eps=0`` so that no decay is skipped for being
+    small; ``min_lr`` is not the scheduler's floor but the stop rule below. Early stopping counts
+    the same improvements (the scheduler's ``best`` changes exactly when an epoch improves)."""
     opt = torch.optim.Adam(params, lr=lr, weight_decay=cfg.weight_decay)
+    plateau = torch.optim.lr_scheduler.ReduceLROnPlateau(
+        opt, mode="min", factor=cfg.lr_decay, patience=cfg.lr_patience - 1, threshold=1e-9,
+        threshold_mode="rel", cooldown=0, min_lr=0.0, eps=0.0)
     gen = torch.Generator().manual_seed(seed)
-    best, best_state, best_epoch = math.inf, state_of(), -1
-    since_best = since_lr = 0
+    best_state, best_epoch = state_of(), -1
+    since_best = 0
     t0 = time.perf_counter()
     epoch = 0
     stop_reason = "max_epochs"
@@ -104,16 +115,14 @@ def _fit(torch, params, batch_loss: Callable, val_loss: Callable, n_train: int, 
         if not math.isfinite(v):
             stop_reason = "non-finite validation loss"
             break
-        if best == math.inf or v < best - 1e-9 * abs(best):
-            best, best_state, best_epoch = v, state_of(), epoch
-            since_best = since_lr = 0
+        before = plateau.best
+        plateau.step(v)
+        best = plateau.best
+        if best != before:
+            best_state, best_epoch = state_of(), epoch
+            since_best = 0
         else:
             since_best += 1
-            since_lr += 1
-        if since_lr >= cfg.lr_patience:
-            for g in opt.param_groups:
-                g["lr"] *= cfg.lr_decay
-            since_lr = 0
         cur_lr = opt.param_groups[0]["lr"]
         if cfg.verbose and epoch % 20 == 0:
             print(f"  [{tag}] epoch {epoch:4d} val {v:.6g} best {best:.6g} lr {cur_lr:.2e}",
@@ -128,7 +137,7 @@ def _fit(torch, params, batch_loss: Callable, val_loss: Callable, n_train: int, 
             stop_reason = "time budget"
             break
     load_state(best_state)
-    return {"epochs": epoch + 1, "best_epoch": best_epoch, "best_val_loss": best,
+    return {"epochs": epoch + 1, "best_epoch": best_epoch, "best_val_loss": plateau.best,
             "stop_reason": stop_reason, "wall_s": time.perf_counter() - t0}
 
 
