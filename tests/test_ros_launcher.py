@@ -21,6 +21,8 @@ PARAMS = {
     "floats": [0.05, 0.05, 1e-4, 2e-6, 2e-6, 0],      # an int among floats: a float list
     "ints": [150, 300], "strings": ["a", "1"], "inf": math.inf, "ninf": -math.inf,
     "np_f": np.float64(2.5), "np_i": np.int64(7), "np_arr": np.array([1.0, 2.0]), "np_b": np.bool_(False),
+    # strings YAML 1.1 (yaml.safe_dump) leaves unquoted but rcl reads as doubles
+    "s_exp": "1e5", "s_inf": "inf",
 }
 
 
@@ -33,7 +35,7 @@ def test_ros_args_types_each_value_as_yaml_reads_it():
         "f": "1.0", "small": "1e-05", "i": "3", "b": "true", "s": "'1'", "quote": "'it''s'",
         "path": "'/tmp/x y'", "floats": "[0.05, 0.05, 0.0001, 2e-06, 2e-06, 0.0]", "ints": "[150, 300]",
         "strings": "['a', '1']", "inf": ".inf", "ninf": "-.inf", "np_f": "2.5", "np_i": "7",
-        "np_arr": "[1.0, 2.0]", "np_b": "false"}
+        "np_arr": "[1.0, 2.0]", "np_b": "false", "s_exp": "'1e5'", "s_inf": "'inf'"}
     assert ros_args({"n": math.nan}) == ["--ros-args", "-p", "n:=.nan"]
     with pytest.raises(TypeError, match="cannot be a node parameter"):
         ros_args({"d": {"a": 1}})
@@ -60,11 +62,12 @@ def test_rcl_parses_the_arguments_to_the_intended_types(ros_available, ros_domai
         "f": T.DOUBLE, "small": T.DOUBLE, "i": T.INTEGER, "b": T.BOOL, "s": T.STRING, "quote": T.STRING,
         "path": T.STRING, "floats": T.DOUBLE_ARRAY, "ints": T.INTEGER_ARRAY, "strings": T.STRING_ARRAY,
         "inf": T.DOUBLE, "ninf": T.DOUBLE, "np_f": T.DOUBLE, "np_i": T.INTEGER, "np_arr": T.DOUBLE_ARRAY,
-        "np_b": T.BOOL}
+        "np_b": T.BOOL, "s_exp": T.STRING, "s_inf": T.STRING}
     assert got["s"].value == "1" and got["quote"].value == "it's" and got["path"].value == "/tmp/x y"
     assert list(got["floats"].value) == [0.05, 0.05, 1e-4, 2e-6, 2e-6, 0.0]
     assert list(got["strings"].value) == ["a", "1"] and got["small"].value == 1e-05
     assert got["inf"].value == math.inf and got["ninf"].value == -math.inf
+    assert got["s_exp"].value == "1e5" and got["s_inf"].value == "inf"
 
 
 ALLOCATOR = r"""
