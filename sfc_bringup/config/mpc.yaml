@@ -13,6 +13,9 @@ sfc_mpc_node:
     sample_time_s: 50.0                     # the graph's sample time [s]; the artifact must be trained at it
     force_failure: ""                       # fault injection, settable at run time: non-empty = every solve fails
     authority_key_file: ""                  # command authority key (docs/authority.md); '' = unsigned setpoints
+    authority_keyring_file: ""              # own key + the estimator's and plant's (docs/authority.md); '' = unverified
+    authority_estimator_id: sfc_estimator   # the only producer of the NARX state
+    authority_plant_id: sfc_plant           # the only producer of the feed
     # --- horizon and scenario tree
     horizon: 20                             # prediction horizon N [samples of 50 s] (1 .. 200)
     robust_horizon: 1                       # 1: branch once (3 scenarios for cqr / bll); 0: no branching

@@ -37,6 +37,7 @@ sfc_plant:
     # command authority (docs/authority.md): the deployment's key file (hex, mode 0600); '' = OFF
     # (development: anyone on the domain commands the plant). sfc run and the launch file pass one.
     authority_key_file: ""
+    authority_keyring_file: ""            # its own key signs outlet / feed / applied setpoint (loop_auth); '' = unsigned
     authority_controller: sfc_mpc_node    # the only node / controller_id that commands (controller mode)
     authority_operator: sfc_operator      # who commands in manual mode (its manual setpoints)
     authority_operator_key_file: ""       # the operator's key ('' = authority_key_file)

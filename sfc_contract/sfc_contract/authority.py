@@ -97,6 +97,13 @@ def load_key(path: str, warn: Optional[Callable[[str], None]] = None) -> bytes:
     return key
 
 
+def new_key(n_bytes: int = NEW_KEY_BYTES) -> bytes:
+    """A fresh random key (``secrets``)."""
+    if n_bytes < MIN_KEY_BYTES:
+        raise ValueError(f"a key needs at least {MIN_KEY_BYTES} bytes, not {n_bytes}")
+    return secrets.token_bytes(n_bytes)
+
+
 def create_key_file(path: str, n_bytes: int = NEW_KEY_BYTES) -> str:
     """Write a fresh random key (``secrets.token_hex``) to a new file ``path`` with mode 0600;
     FileExistsError if it exists (a key is never overwritten). Returns the path."""

@@ -33,17 +33,21 @@ try:
 
     from sfc_estimator.gate import StateGate
     from sfc_estimator.narx import INPUT_NAMES, OUTPUT_NAMES, EstimatorConfig
+    from sfc_contract import loop_auth as la
     from sfc_interfaces.msg import FeedCondition, FlowSetpoint, NarxState, OutletMeasurement
     from sfc_ros import topics
+    from sfc_ros.input_auth import NodeAuth
     from sfc_ros.params import declare_config
     from sfc_ros.run import run_node
     from sfc_ros.time import from_time_msg, to_time_msg
 except KeyboardInterrupt:  # pragma: no cover - timing dependent
     quiet_exit()
 
-QOS_DEPTH10 = topics.volatile(10)
+# the inputs keep every sample (KEEP_ALL): forged samples from another writer are refused after
+# verification and must not evict the plant's from the reader's history (docs/authority.md)
+QOS_OUTLET_SUB = topics.volatile_keep_all()
+QOS_LATCHED_SUB = topics.latched_keep_all()
 QOS_STATE_PUB = topics.volatile(topics.PUBLISH_DEPTH)   # a stalled recorder can recover its backlog
-QOS_LATCHED10 = topics.latched(10)
 
 TOPIC_OUTLET = topics.OUTLET
 TOPIC_FEED = topics.FEED
@@ -71,9 +75,19 @@ class EstimatorNode(Node):
             NarxState, TOPIC_STATE, QOS_STATE_PUB,
             event_callbacks=PublisherEventCallbacks(matched=self._on_state_matched))
         self.pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 100)
-        self.create_subscription(OutletMeasurement, TOPIC_OUTLET, self._on_outlet, QOS_DEPTH10)
-        self.create_subscription(FlowSetpoint, self.p_input_topic, self._on_input, QOS_LATCHED10)
-        self.create_subscription(FeedCondition, TOPIC_FEED, self._on_feed, QOS_LATCHED10)
+        # producer authentication (docs/authority.md): the plant's samples are verified before use
+        # (a refused one is counted and does nothing: as if it had not arrived), the state is signed
+        plant = cfg.authority_plant_id
+        inputs = {la.OUTLET: (TOPIC_OUTLET, plant), la.FEED: (TOPIC_FEED, plant)}
+        if self.p_input_topic == TOPIC_APPLIED:
+            inputs[la.APPLIED] = (TOPIC_APPLIED, plant)
+        elif cfg.authority_keyring_file:
+            raise ValueError(f"applied_input_topic {self.p_input_topic}: with authority_keyring_file the inputs "
+                             f"must be the plant's signed {TOPIC_APPLIED}")
+        self.auth = NodeAuth(self, cfg.authority_keyring_file, la.ESTIMATOR_ID, trusted=inputs)
+        self.auth.subscribe(OutletMeasurement, TOPIC_OUTLET, self._on_outlet, QOS_OUTLET_SUB)
+        self.auth.subscribe(FlowSetpoint, self.p_input_topic, self._on_input, QOS_LATCHED_SUB)
+        self.auth.subscribe(FeedCondition, TOPIC_FEED, self._on_feed, QOS_LATCHED_SUB)
         self._timer = self.create_timer(max(cfg.input_wait_timeout_s, 1e-3), self._on_wait_timeout,
                                         clock=self._steady)
         self._timer.cancel()
@@ -87,12 +101,19 @@ class EstimatorNode(Node):
 
     # ------------------------------------------------------------- callbacks
     def _on_feed(self, msg: FeedCondition):
+        if self.auth.refuse(la.FEED, msg):
+            return
         self._handle(self.gate.on_feed(from_time_msg(msg.header.stamp), msg.w_cryst))
 
     def _on_input(self, msg: FlowSetpoint):
+        if self.auth.refuse(la.APPLIED, msg):
+            return
         self._handle(self.gate.on_input(msg.step, msg.q_pm_m3s, msg.q_air_m3s, msg.q_tm_m3s))
 
     def _on_outlet(self, msg: OutletMeasurement):
+        if self.auth.refuse(la.OUTLET, msg):        # forged, replayed, unsigned: as if not arrived
+            return
+        self.auth.stamp_s = from_time_msg(msg.header.stamp)
         y = (msg.t_pm_k, msg.t_tm_k, msg.c_pm_kgkg, msg.d10_m, msg.d50_m, msg.d90_m)
         self._handle(self.gate.on_outlet(msg.step, from_time_msg(msg.header.stamp), y, msg.particle_count))
 
@@ -128,7 +149,7 @@ class EstimatorNode(Node):
         m.w_cryst = float(st.w_cryst)
         m.valid = bool(st.valid)
         m.reason = reason
-        self.pub_state.publish(m)
+        self.pub_state.publish(self.auth.sign(la.NARX_STATE, m))
         self._last_state = m
         self._publish_diag(st.valid, reason, st.step)
 

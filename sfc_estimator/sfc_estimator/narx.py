@@ -146,6 +146,12 @@ class EstimatorConfig:
         True, "wait for a feed message stamped t_k (the plant publishes one every sample); false for "
         "feeds published on change only")
     applied_input_topic: str = param(APPLIED_SETPOINT, "FlowSetpoint topic of the applied inputs")
+    authority_keyring_file: str = param(
+        "", "key ring (sfc_contract.loop_auth, mode 0600; docs/authority.md): its own key signs the "
+        "NARX state, authority_plant_id's key verifies outlet, feed and applied setpoint before use. "
+        "'' = unsigned and unverified (development)")
+    authority_plant_id: str = param("sfc_plant", "the signer id of the plant, the only producer of the "
+                                    "outlet, feed and applied setpoint this node uses")
 
     def __post_init__(self):
         problems = [p for p in (check_value(s, getattr(self, s.name)) for s in param_specs(type(self))) if p]

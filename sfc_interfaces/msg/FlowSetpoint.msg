@@ -23,3 +23,9 @@ bool held                   # applied_setpoint: the plant held the previous setp
 string controller_id        # the signer (at most 64 characters; '' = unsigned)
 uint64 sequence             # the signer's sequence number, strictly increasing per controller_id
 uint8[32] auth_tag          # HMAC-SHA256 under the deployment key (sfc_contract.authority.tag)
+
+# /sfc/plant/applied_setpoint only: the plant's signature of its report (sfc_contract.loop_auth);
+# the fields above then name the command being applied or held. Commands leave these empty.
+string signer_id            # the plant ('' on commands)
+uint64 signer_sequence      # the plant's sequence number
+uint8[32] signer_tag        # HMAC-SHA256 under the plant's key

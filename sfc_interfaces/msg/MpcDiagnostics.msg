@@ -20,3 +20,8 @@ float64 backoff_m           # d90_max_m minus the largest first-step predicted d
 float64 q_pm_m3s            # applied process medium flow [m^3/s]
 float64 q_air_m3s           # applied air flow [m^3/s]
 float64 q_tm_m3s            # applied tempering medium flow [m^3/s]
+
+# Producer authentication (sfc_contract.loop_auth, docs/authority.md): the consumer verifies before use
+string signer_id            # the producing node (at most 64 characters; '' = unsigned)
+uint64 signer_sequence      # the producer's sequence number, strictly increasing
+uint8[32] signer_tag        # HMAC-SHA256 under the producer's key over the canonical bytes

@@ -13,3 +13,8 @@ float64[] u_history         # lag x len(input_names), SI units as named
 float64 w_cryst             # current measured feed crystal mass fraction [kg/kg]
 bool valid                  # true only if the history is full and every sample passed validation
 string reason               # why the state is not valid (empty when valid)
+
+# Producer authentication (sfc_contract.loop_auth, docs/authority.md): the consumer verifies before use
+string signer_id            # the producing node (at most 64 characters; '' = unsigned)
+uint64 signer_sequence      # the producer's sequence number, strictly increasing
+uint8[32] signer_tag        # HMAC-SHA256 under the producer's key over the canonical bytes

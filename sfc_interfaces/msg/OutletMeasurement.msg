@@ -11,3 +11,8 @@ float64 d10_m               # number-based 10 % quantile of the reduced outlet p
 float64 d50_m               # number-based median of the reduced outlet population [m]
 float64 d90_m               # number-based 90 % quantile of the reduced outlet population [m]
 uint32 particle_count       # crystals in the population reduced to one real slug [-]
+
+# Producer authentication (sfc_contract.loop_auth, docs/authority.md): the consumer verifies before use
+string signer_id            # the producing node (at most 64 characters; '' = unsigned)
+uint64 signer_sequence      # the producer's sequence number, strictly increasing
+uint8[32] signer_tag        # HMAC-SHA256 under the producer's key over the canonical bytes

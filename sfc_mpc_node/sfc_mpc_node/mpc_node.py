@@ -18,7 +18,8 @@ Parameters: every field of ``MpcConfig`` (sfc_mpc_node.mpc.config: horizon, tree
 safe input, solver) and of ``MpcNodeConfig`` (sfc_mpc_node.node_config: model_kind, model_path,
 w_cryst_source, force_failure), declared from the dataclasses with their descriptions and ranges
 (sfc_ros.params.declare_config); sfc_bringup/config/mpc.yaml lists them at their defaults.
-force_failure may be set at run time (fault injection). use_sim_time defaults to true.
+Every parameter is read-only at run time (force_failure, the fault injection, included:
+sfc_ros.params.lock_parameters). use_sim_time defaults to true.
 """
 from __future__ import annotations
 
@@ -29,23 +30,28 @@ from sfc_ros.startup import guard_imports, quiet_exit
 
 guard_imports()   # a SIGINT / SIGTERM during the (slow) imports: exit 0, no traceback
 try:
-    from rcl_interfaces.msg import SetParametersResult
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
+    from sfc_contract import loop_auth as la
     from sfc_interfaces.msg import FeedCondition, FlowSetpoint, MpcDiagnostics, NarxState
     from sfc_mpc_node.answer import StateAnswerer
     from sfc_mpc_node.mpc import MpcConfig
     from sfc_mpc_node.node_config import MpcNodeConfig
     from sfc_ros import topics
     from sfc_ros.authority import setpoint_signer, sign_setpoint
+    from sfc_ros.input_auth import NodeAuth
     from sfc_ros.params import declare_config
     from sfc_ros.run import run_node
 except KeyboardInterrupt:  # pragma: no cover - timing dependent
     quiet_exit()
 
-QOS_STATE = topics.volatile(10)
-QOS_LATCHED = topics.latched(10)
+# keep every sample: forged states / feeds from another writer are refused after verification and
+# must not evict the producer's from the reader's history (docs/authority.md)
+QOS_STATE = topics.volatile_keep_all()
+QOS_LATCHED = topics.latched_keep_all()
+#: states one callback takes from the reader (a flood of forged ones cannot keep it forever)
+DRAIN_MAX = 1000
 # publishers keep more: a recorder stalled by a flood on /sfc/setpoint can recover the backlog
 QOS_SETPOINT_PUB = topics.latched(topics.LATCHED_PUBLISH_DEPTH)
 QOS_DIAG_PUB = topics.volatile(topics.PUBLISH_DEPTH)
@@ -70,11 +76,17 @@ class MpcNode(Node):
         t0 = time.perf_counter()
         self.answerer = StateAnswerer.build(self.cfg, self.node_cfg)
         self.mpc, self.ctrl, self.kind = self.answerer.mpc, self.answerer.ctrl, self.answerer.kind
-        self.add_on_set_parameters_callback(self._on_params)
         self.pub_sp = self.create_publisher(FlowSetpoint, TOPIC_SETPOINT, QOS_SETPOINT_PUB)
         self.pub_diag = self.create_publisher(MpcDiagnostics, TOPIC_DIAG, QOS_DIAG_PUB)
+        # producer authentication (docs/authority.md): the estimator's state and the plant's feed are
+        # verified before use (a refused state is not answered: as if it had not arrived), the
+        # diagnostics are signed with the node's own key
+        nc = self.node_cfg
+        self.auth = NodeAuth(self, nc.authority_keyring_file, la.MPC_ID,
+                             trusted={la.NARX_STATE: (TOPIC_STATE, nc.authority_estimator_id),
+                                      la.FEED: (TOPIC_FEED, nc.authority_plant_id)})
         self._state_sub = self.create_subscription(NarxState, TOPIC_STATE, self._on_state, QOS_STATE)
-        self.create_subscription(FeedCondition, TOPIC_FEED, self._on_feed, QOS_LATCHED)
+        self.auth.subscribe(FeedCondition, TOPIC_FEED, self._on_feed, QOS_LATCHED)
         self.get_logger().info(
             f"mpc ready: {self.kind} model {self.node_cfg.artifact_path()}, {self.mpc.n_branches} "
             f"scenario(s), horizon {self.cfg.horizon}, {self.mpc.n_variables} variables, solver "
@@ -86,13 +98,9 @@ class MpcNode(Node):
         return self.answerer.n_solves
 
     # ------------------------------------------------------------------------------------------
-    def _on_params(self, params):
-        for prm in params:
-            if prm.name == "force_failure":
-                self.ctrl.force_failure = str(prm.value or "")
-        return SetParametersResult(successful=True)
-
     def _on_feed(self, msg: FeedCondition):
+        if self.auth.refuse(la.FEED, msg):
+            return
         self.answerer.on_feed(msg.w_cryst)
 
     @staticmethod
@@ -102,11 +110,18 @@ class MpcNode(Node):
     def _on_state(self, msg: NarxState):
         # after a stall (the node stopped, a long solve) several states may be queued, and
         # answering a stale one costs the plant a miss: take what else is queued, answer the newest
-        queued = [msg]
+        # (only the verified ones: a forged / replayed state is never used, bounded by DRAIN_MAX)
+        queued = [] if self.auth.refuse(la.NARX_STATE, msg) else [msg]
         handle = self._state_sub.handle
-        with handle:
-            while (got := handle.take_message(NarxState, False)) is not None:
+        for _ in range(DRAIN_MAX):
+            with handle:
+                got = handle.take_message(NarxState, False)
+            if got is None:
+                break
+            if not self.auth.refuse(la.NARX_STATE, got[0]):
                 queued.append(got[0])
+        if not queued:
+            return
         chosen, _skipped, line = self.answerer.pick([(int(m.step), self._key(m)) for m in queued])
         if line:
             self.get_logger().warn(line)
@@ -132,7 +147,8 @@ class MpcNode(Node):
         dm.header.frame_id = "sfc_mpc"
         for name, value in ans.diagnostics.items():
             setattr(dm, name, value)
-        self.pub_diag.publish(dm)
+        self.auth.stamp_s = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        self.pub_diag.publish(self.auth.sign(la.MPC_DIAGNOSTICS, dm))
         if ans.warning:
             self.get_logger().warn(ans.warning)
 

@@ -33,6 +33,13 @@ class MpcNodeConfig:
         "setpoint, fallbacks included, is signed with it under the node's name as controller_id. '' = "
         "unsigned (development: a plant with authority on refuses them)")
 
+    authority_keyring_file: str = param(
+        "", "key ring (sfc_contract.loop_auth, mode 0600; docs/authority.md): its own key signs the "
+        "MPC diagnostics, the estimator's and the plant's keys verify the NARX state and the feed "
+        "before use. '' = unverified (development)")
+    authority_estimator_id: str = param("sfc_estimator", "the signer id of the only producer of the NARX state")
+    authority_plant_id: str = param("sfc_plant", "the signer id of the only producer of the feed")
+
     def __post_init__(self):
         problems = [p for p in (check_value(s, getattr(self, s.name)) for s in param_specs(type(self))) if p]
         if problems:

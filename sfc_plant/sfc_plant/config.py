@@ -111,6 +111,10 @@ class PlantNodeConfig:
         "setpoints signed with it by authority_controller (or, in manual command_mode, by "
         "authority_operator) are applied. '' = authority OFF, every valid setpoint from anyone is "
         "applied: development only, logged as a warning and reported on /diagnostics")
+    authority_keyring_file: str = param(
+        "", "the plant's key ring (sfc_contract.loop_auth, mode 0600; docs/authority.md): its own key "
+        "'sfc_plant' signs every outlet, feed and applied setpoint it publishes. '' = unsigned "
+        "(development: consumers with a key ring refuse them)")
     authority_controller: str = param(
         "sfc_mpc_node", "the controller that commands the plant: the controller_id its setpoints are "
         "signed with and the name of the node that publishes /sfc/setpoint (any other publisher is an "

@@ -54,12 +54,14 @@ try:
     from rclpy.serialization import deserialize_message
     from rosgraph_msgs.msg import Clock as ClockMsg
 
+    from sfc_contract import loop_auth as la
     from sfc_contract.authority import KeyFileError
     from sfc_interfaces.msg import FeedCondition, FlowSetpoint, OutletMeasurement, ParticleSizeDistribution
     from sfc_plant import lockstep as ls
     from sfc_plant.config import PlantNodeConfig, build_runner, build_verifier
     from sfc_ros import setpoint_wire as wire
     from sfc_ros import topics
+    from sfc_ros.input_auth import NodeAuth, endpoints
     from sfc_ros.params import declare_config
     from sfc_ros.run import run_node
     from sfc_ros.time import to_time_msg
@@ -115,6 +117,12 @@ class PlantNode(Node):
         self.pub_feed = self.create_publisher(FeedCondition, topics.FEED, QOS_LATCHED)
         self.pub_applied = self.create_publisher(FlowSetpoint, topics.APPLIED_SETPOINT, QOS_SETPOINT)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 100)
+        # producer authentication (docs/authority.md): outlet, feed and applied setpoint signed with
+        # the plant's own key; /clock has no signature, so any other /clock publisher is an alarm
+        self.auth = NodeAuth(self, self.config.authority_keyring_file, la.PLANT_ID,
+                             watch={topics.CLOCK: self.get_name()},
+                             report_period_s=self.config.authority_report_period_s)
+        self._unresolved = set()      # gids of /sfc/setpoint publishers whose names were not resolved yet
         self.sub_setpoint = self.create_subscription(FlowSetpoint, topics.SETPOINT, self._on_setpoint,
                                                      QOS_SETPOINT_SUB, raw=True)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -143,9 +151,16 @@ class PlantNode(Node):
 
     # ------------------------------------------------------------------ events -> the loop
     def _setpoint_publishers(self) -> list:
-        """Fully qualified node names of the /sfc/setpoint publishers the graph shows."""
-        return [(i.node_namespace.rstrip("/") + "/" + i.node_name)
-                for i in self.get_publishers_info_by_topic(topics.SETPOINT)]
+        """Fully qualified node names of the /sfc/setpoint publishers the graph shows. A publisher
+        whose node the graph has not resolved yet (placeholder names while a participant is being
+        discovered) is listed only when it is still unresolved one report later, as "unknown
+        publisher at gid ..." (never the placeholder: that was a false alarm naming nobody)."""
+        eps = endpoints(self, topics.SETPOINT)
+        unresolved = {e.gid for e in eps if not e.resolved}
+        names = [e.node for e in eps if e.resolved]
+        names += [f"unknown publisher at gid {g}" for g in sorted(unresolved & self._unresolved)]
+        self._unresolved = unresolved
+        return names
 
     def _on_startup_tick(self):
         if self.loop.verifier is None:
@@ -227,16 +242,18 @@ class PlantNode(Node):
         fm = FeedCondition()
         fm.header.stamp = stamp
         fm.header.frame_id = "sfc_inlet"
+        fm.step = a.step
         fm.w_cryst, fm.c_in_kgkg = a.feed.w_cryst, a.feed.c_in_kgkg
         fm.t_pm_in_k, fm.t_tm_in_k = a.feed.t_pm_in_k, a.feed.t_tm_in_k
-        self.pub_feed.publish(fm)
+        self.auth.stamp_s = a.t_s
+        self.pub_feed.publish(self.auth.sign(la.FEED, fm))
         om = OutletMeasurement()
         om.header.stamp = stamp
         om.header.frame_id = "sfc_outlet"
         om.step = a.step
         (om.t_pm_k, om.t_tm_k, om.c_pm_kgkg, om.d10_m, om.d50_m, om.d90_m) = (float(v) for v in a.y)
         om.particle_count = int(max(0, min(2**32 - 1, a.particle_count)))
-        self.pub_outlet.publish(om)
+        self.pub_outlet.publish(self.auth.sign(la.OUTLET, om))
         pm = ParticleSizeDistribution()
         pm.header.stamp = stamp
         pm.header.frame_id = "sfc_outlet"
@@ -259,7 +276,7 @@ class PlantNode(Node):
         am.held = bool(a.held)
         am.controller_id = a.flows.controller_id
         am.sequence = int(a.flows.sequence)
-        self.pub_applied.publish(am)
+        self.pub_applied.publish(self.auth.sign(la.APPLIED, am))
 
     def _refused(self, a: ls.RefuseSetpoint):
         pass            # counted by the loop; reported with the next PublishAuthority

@@ -51,3 +51,12 @@ def latched_keep_all() -> QoSProfile:
     return QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def volatile_keep_all() -> QoSProfile:
+    """Reliable, volatile, keep all: a consumer's subscription to a sample topic (the estimator's
+    outlet, the MPC's NARX state) that a flood of forged samples from another writer must not evict
+    the producer's sample from (they are refused after verification; the genuine one is delayed at
+    worst, never lost)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)

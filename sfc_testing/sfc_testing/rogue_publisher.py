@@ -16,6 +16,20 @@ for a plant that checks only step and stamp; ``counter`` uses the message counte
 ``--step``. ``--key-file`` signs every message for real (sfc_contract.authority) as
 ``--controller-id`` (e.g. a misconfigured node holding the key, or an operator in manual mode).
 
+Input topics (``--topic``, default setpoint): the controller's inputs, attacked as issue 18 did
+(docs/authority.md). The rogue subscribes to the genuine topic and publishes, at ``--rate-hz``:
+
+* ``--topic outlet --kind scaled``: a copy of the newest genuine outlet sample with d10/d50/d90
+  times ``--scale`` (default 0.5: a far lower d90), step + ``--step-offset`` (default 1: just before
+  the real sample of the next step; 1000: a sample "from the future"), signer id and sequence
+  faked (``--controller-id`` is ignored: the signer id is the genuine one's, the tag random or
+  ``--key-file``'s);
+* ``--topic narx_state --kind scaled``: a copy of the newest genuine NARX state with y_history times
+  ``--scale`` (another operating point), same step (it races the genuine one) + ``--step-offset``;
+* ``--topic outlet|narx_state --kind replay``: the genuine signed samples seen so far, re-sent
+  unchanged (valid tags of earlier steps, old sequence numbers), cycling through them;
+* ``--topic clock --kind random``: /clock at random times (a second /clock publisher).
+
 ``--wait-subscribers`` (default 1) waits for that many matched subscriptions (up to
 ``--wait-timeout-s``) before publishing. The node name is ``--node-name`` (default sfc_rogue).
 Exit code 0; 3 when no subscriber came; 130 on SIGINT / SIGTERM (the report says
@@ -33,7 +47,8 @@ import time
 
 from sfc_contract.units import M3S_PER_ML_MIN as ML_MIN
 
-KINDS = ("valid", "nan", "huge", "mixed")
+KINDS = ("valid", "nan", "huge", "mixed", "scaled", "replay", "random")
+TOPICS = ("setpoint", "outlet", "narx_state", "clock")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -41,6 +56,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--rate-hz", type=float, default=5000.0, help="messages per second")
     ap.add_argument("--duration-s", type=float, default=10.0, help="publishing time [s]")
     ap.add_argument("--kind", choices=KINDS, default="valid")
+    ap.add_argument("--topic", choices=TOPICS, default="setpoint", help="the topic attacked")
+    ap.add_argument("--scale", type=float, default=0.5, help="scaled: factor on the sizes / y_history")
+    ap.add_argument("--step-offset", type=int, default=0,
+                    help="scaled: step of the forged sample = newest genuine step + this")
     ap.add_argument("--source", default="mpc", help="the faked source (valid / nan)")
     ap.add_argument("--controller-id", default="sfc_mpc_node", help="the controller_id put on the messages")
     ap.add_argument("--tag", choices=("random", "none"), default="random",
@@ -81,7 +100,7 @@ def main(argv=None) -> int:
     rc = 0
     try:
         node = rclpy.create_node(a.node_name)
-        rc = _run(node, a, report)
+        rc = (_run if a.topic == "setpoint" else _run_input)(node, a, report)
     except _Stop:
         report["interrupted"] = True
         rc = 130
@@ -178,6 +197,116 @@ def _run(node, a, report: dict) -> int:
                       rate_hz_achieved=round(i / elapsed, 1) if elapsed > 0 else 0.0,
                       outlets_seen=newest["seen"], last_step=newest["step"])
     # let reliable deliveries finish
+    pub.wait_for_all_acked(rclpy_duration(2.0))
+    return 0
+
+
+def _run_input(node, a, report: dict) -> int:
+    """Attacks on the controller's inputs (module docstring)."""
+    import copy
+
+    import numpy as np
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
+
+    from sfc_contract import authority as au
+    from sfc_contract import loop_auth as la
+    from sfc_contract.topics import CLOCK, NARX_STATE, OUTLET
+    from sfc_interfaces.msg import NarxState, OutletMeasurement
+
+    qos = QoSProfile(depth=a.depth, reliability=ReliabilityPolicy.RELIABLE)
+    if a.topic == "clock":
+        pub = node.create_publisher(Clock, CLOCK, qos)
+        msg_type, kind_name = None, None
+    else:
+        msg_type, topic, kind_name = {"outlet": (OutletMeasurement, OUTLET, la.OUTLET),
+                                      "narx_state": (NarxState, NARX_STATE, la.NARX_STATE)}[a.topic]
+        pub = node.create_publisher(msg_type, topic, qos)
+    genuine: list = []
+    seen = {"n": 0}
+    have: set = set()          # sequences of the genuine samples kept
+    ours: set = set()          # sequences this rogue put on forged samples (it receives its own too)
+
+    def keep(m):
+        seq = int(m.signer_sequence)
+        if seq in ours or seq in have:
+            return
+        seen["n"] += 1
+        have.add(seq)
+        genuine.append(m)
+        if len(genuine) > 500:
+            have.discard(int(genuine.pop(0).signer_sequence))
+
+    def on_genuine(m):
+        # it receives its own samples too: take the whole queue per wake-up, keep the genuine ones
+        keep(m)
+        with sub.handle:
+            while (got := sub.handle.take_message(msg_type, False)) is not None:
+                keep(got[0])
+
+    if msg_type is not None:
+        sub = node.create_subscription(msg_type, topic, on_genuine,
+                                       QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1,
+                                                  reliability=ReliabilityPolicy.RELIABLE))
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    end = time.monotonic() + a.wait_timeout_s
+    while pub.get_subscription_count() < a.wait_subscribers:
+        if time.monotonic() > end:
+            report["error"] = f"no {a.wait_subscribers} subscribers within {a.wait_timeout_s} s"
+            return 3
+        ex.spin_once(timeout_sec=0.05)
+    report["subscribers"] = pub.get_subscription_count()
+    signer = la.LoopSigner(au.load_key(a.key_file), "sfc_plant" if a.topic == "outlet" else "sfc_estimator") \
+        if a.key_file else None
+    rng = np.random.default_rng(0x5EED)
+    by_kind = report["by_kind"]
+    t0 = time.monotonic()
+    next_spin = t0
+    i = 0
+    try:
+        while True:
+            now = time.monotonic()
+            if now - t0 >= a.duration_s:
+                break
+            if now >= next_spin:
+                ex.spin_once(timeout_sec=0.0)
+                next_spin = now + 0.002
+            target = t0 + i / a.rate_hz
+            if target > now:
+                time.sleep(min(target - now, 0.002))
+                continue
+            if a.topic == "clock":
+                m = Clock()
+                t = float(rng.uniform(0.0, 1e6))
+                m.clock.sec, m.clock.nanosec = int(t), int((t % 1.0) * 1e9)
+            elif not genuine:
+                time.sleep(0.002)
+                continue
+            elif a.kind == "replay":
+                m = genuine[i % len(genuine)]                 # unchanged: a valid tag of an earlier step
+            else:
+                m = copy.deepcopy(genuine[-1])
+                m.step = int(m.step) + a.step_offset
+                if a.topic == "outlet":
+                    m.d10_m, m.d50_m, m.d90_m = (a.scale * m.d10_m, a.scale * m.d50_m, a.scale * m.d90_m)
+                else:
+                    m.y_history = [a.scale * v for v in m.y_history]
+                if signer is not None:
+                    signer.sign_msg(kind_name, m)
+                    m.signer_tag = list(m.signer_tag)
+                else:
+                    m.signer_sequence = int(m.signer_sequence) + (1 << 40) + i   # above the genuine ones
+                    m.signer_tag = rng.integers(0, 256, au.TAG_BYTES, dtype=np.uint8)
+                ours.add(int(m.signer_sequence))
+            pub.publish(m)
+            i += 1
+            by_kind[a.kind] = by_kind.get(a.kind, 0) + 1
+    finally:
+        elapsed = time.monotonic() - t0
+        report.update(published=i, duration_s=round(elapsed, 3), topic=a.topic,
+                      rate_hz_achieved=round(i / elapsed, 1) if elapsed > 0 else 0.0, genuine_seen=seen["n"])
     pub.wait_for_all_acked(rclpy_duration(2.0))
     return 0
 

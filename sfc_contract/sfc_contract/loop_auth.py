@@ -1,0 +1,438 @@
+"""Authentication of the loop's messages by their producers, no ROS (docs/authority.md).
+
+The command authority (:mod:`sfc_contract.authority`) protects the last hop, the setpoint. This
+module protects the messages the loop decides on before it: the plant's outlet measurement, feed
+condition and applied setpoint, the estimator's NARX state and the MPC's diagnostics. Each producer
+signs what it publishes with its own key; each consumer verifies before it uses a sample:
+
+* **canonical bytes per message type** (:func:`canonical_bytes`): a domain-separation context naming
+  the type, then step, stamp [ns], the signer's sequence number and id, and the type's fields in a
+  fixed order (:data:`FIELDS`): doubles as big-endian IEEE (NaN bits as sent), integers as int64,
+  strings length-prefixed UTF-8. A tag over them (HMAC-SHA256, :func:`tag`) therefore covers step
+  and stamp: a sample cannot be relabelled for another step.
+* **signer ids and strictly increasing sequences**: a :class:`LoopSigner` per producer node (its node
+  name as signer id, the first sequence number the wall clock in ns, so a restarted node continues
+  above its old numbers); the consumer keeps the last accepted sequence per (signer, type) and
+  refuses one that is not above it (``replayed_sequence``), except an exact repeat of the last
+  accepted sample (``duplicate``: a reliable writer resending, a latched sample delivered again;
+  harmless, not an alarm).
+* **key rings** (:func:`load_keyring`, :func:`write_keyring`): a file per node, mode 0600, one
+  ``<signer id> <hex key>`` per line, holding only that node's own key (to sign) and its producers'
+  keys (to verify); :func:`provision_keyrings` writes a run's rings from fresh random keys.
+* **verification with reasons counted** (:class:`InputVerifier`): per consumer, which signer it
+  trusts for which message type; :meth:`InputVerifier.check` gives None or (category, text) and
+  counts refusals per (type, category), :meth:`InputVerifier.report` the period's counts.
+
+The keys are symmetric (HMAC): a consumer holding its producer's key could forge that producer's
+messages to the producer's other consumers (the MPC holds the plant's key to verify the feed). What
+that leaves open is in docs/authority.md's threat table.
+"""
+from __future__ import annotations
+
+import hashlib
+import hmac
+import os
+import stat
+import struct
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Dict, Iterable, Mapping, Optional, Sequence, Tuple
+
+from sfc_contract.authority import MAX_ID_CHARS, MAX_KEY_FILE_BYTES, MIN_KEY_BYTES, TAG_BYTES, KeyFileError, new_key
+
+#: message types signed by their producers, with the producing node's default signer id
+OUTLET = "OutletMeasurement"
+FEED = "FeedCondition"
+APPLIED = "AppliedSetpoint"       # FlowSetpoint on /sfc/plant/applied_setpoint (the plant's report)
+NARX_STATE = "NarxState"
+MPC_DIAGNOSTICS = "MpcDiagnostics"
+KINDS = (OUTLET, FEED, APPLIED, NARX_STATE, MPC_DIAGNOSTICS)
+
+#: default signer ids (the producing nodes' names)
+PLANT_ID = "sfc_plant"
+ESTIMATOR_ID = "sfc_estimator"
+MPC_ID = "sfc_mpc_node"
+
+#: the fields each type's tag covers besides step and stamp: (doubles, double arrays, integers, strings,
+#: string arrays), attribute names of the ROS message
+FIELDS: Dict[str, Tuple[Tuple[str, ...], Tuple[str, ...], Tuple[str, ...], Tuple[str, ...], Tuple[str, ...]]] = {
+    OUTLET: (("t_pm_k", "t_tm_k", "c_pm_kgkg", "d10_m", "d50_m", "d90_m"), (), ("particle_count",), (), ()),
+    FEED: (("w_cryst", "c_in_kgkg", "t_pm_in_k", "t_tm_in_k"), (), (), (), ()),
+    APPLIED: (("q_pm_m3s", "q_air_m3s", "q_tm_m3s"), (), ("held", "sequence"), ("source", "controller_id"), ()),
+    NARX_STATE: (("w_cryst",), ("y_history", "u_history"), ("lag", "valid"), ("reason",),
+                 ("output_names", "input_names")),
+    MPC_DIAGNOSTICS: (("solve_time_s", "cost", "stage_cost", "d90_max_m", "backoff_m", "q_pm_m3s", "q_air_m3s",
+                       "q_tm_m3s"), ("predicted_d90_m",),
+                      ("success", "fallback", "iterations", "n_scenarios", "horizon"),
+                      ("model_kind", "status", "fallback_reason"), ()),
+}
+
+_HEAD = struct.Struct(">IqQ")          # step, stamp [ns], sequence
+_U32 = struct.Struct(">I")
+
+# refusal categories
+UNSIGNED = "unsigned"                  # no signer id or no tag
+UNKNOWN_SIGNER = "unknown_signer"      # a signer this consumer has no key for
+UNTRUSTED_SIGNER = "untrusted_signer"  # a valid signer that does not produce this type for this consumer
+BAD_TAG = "bad_tag"                    # wrong key, or a signed field changed
+REPLAYED = "replayed_sequence"         # a sequence not above the last accepted of its signer and type
+DUPLICATE = "duplicate"                # an exact repeat of the last accepted sample (not an alarm)
+OVERSIZED = "oversized_field"          # signer id over its bound, a tag of the wrong length
+ALARM_CATEGORIES = (UNSIGNED, UNKNOWN_SIGNER, UNTRUSTED_SIGNER, BAD_TAG, REPLAYED, OVERSIZED)
+CATEGORIES = ALARM_CATEGORIES + (DUPLICATE,)
+
+
+def _field_value(msg, name):
+    v = msg[name] if isinstance(msg, Mapping) else getattr(msg, name)
+    return v
+
+
+def _doubles(values) -> bytes:
+    import numpy as np
+
+    arr = np.asarray(values, dtype=">f8").reshape(-1)
+    return _U32.pack(arr.size) + arr.tobytes()
+
+
+def _string(s: str) -> bytes:
+    b = str(s).encode("utf-8")
+    return _U32.pack(len(b)) + b
+
+
+def canonical_bytes(kind: str, msg, step: int, stamp_ns: int, signer_id: str, sequence: int) -> bytes:
+    """The bytes a tag covers for a message of ``kind`` (its fields read from ``msg``, a ROS message
+    or a mapping): context, step (uint32), stamp (int64 ns), sequence (uint64), signer id, then the
+    fields of :data:`FIELDS` in order. ValueError / struct.error for values outside their types."""
+    doubles, arrays, ints, strings, string_arrays = FIELDS[kind]
+    parts = [b"sfc/" + kind.encode("ascii") + b"/v1\x00", _HEAD.pack(int(step), int(stamp_ns), int(sequence)),
+             _string(signer_id), _doubles([float(_field_value(msg, n)) for n in doubles])]
+    parts += [_doubles(_field_value(msg, n)) for n in arrays]
+    parts.append(struct.pack(f">{len(ints)}q", *(int(_field_value(msg, n)) for n in ints)))
+    parts += [_string(_field_value(msg, n)) for n in strings]
+    for n in string_arrays:
+        items = list(_field_value(msg, n))
+        parts.append(_U32.pack(len(items)))
+        parts += [_string(s) for s in items]
+    return b"".join(parts)
+
+
+def tag(key: bytes, kind: str, msg, step: int, stamp_ns: int, signer_id: str, sequence: int) -> bytes:
+    """HMAC-SHA256 of :func:`canonical_bytes` under ``key``."""
+    return hmac.new(key, canonical_bytes(kind, msg, step, stamp_ns, signer_id, sequence), hashlib.sha256).digest()
+
+
+def msg_step(kind: str, msg) -> int:
+    """The step a message carries (FeedCondition has one since it is signed)."""
+    return int(_field_value(msg, "step"))
+
+
+def msg_stamp_ns(msg) -> int:
+    st = msg.header.stamp
+    return int(st.sec) * 1_000_000_000 + int(st.nanosec)
+
+
+# ------------------------------------------------------------------------------------ key rings
+def parse_keyring(text: str, path: str = "<key ring>") -> Dict[str, bytes]:
+    """``<signer id> <hex key>`` per line ('#' comments, blank lines ignored) -> {signer id: key}."""
+    ring: Dict[str, bytes] = {}
+    for no, line in enumerate(text.splitlines(), 1):
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        parts = line.split()
+        if len(parts) != 2:
+            raise KeyFileError(f"key ring {path} line {no}: expected '<signer id> <hex key>'")
+        sid, hexkey = parts
+        if len(sid) > MAX_ID_CHARS:
+            raise KeyFileError(f"key ring {path} line {no}: signer id of {len(sid)} characters (at most "
+                               f"{MAX_ID_CHARS})")
+        try:
+            key = bytes.fromhex(hexkey)
+        except ValueError:
+            raise KeyFileError(f"key ring {path} line {no}: the key of {sid!r} is not hexadecimal") from None
+        if len(key) < MIN_KEY_BYTES:
+            raise KeyFileError(f"key ring {path} line {no}: the key of {sid!r} has {len(key)} bytes, at least "
+                               f"{MIN_KEY_BYTES} needed")
+        if sid in ring:
+            raise KeyFileError(f"key ring {path} line {no}: signer id {sid!r} given twice")
+        ring[sid] = key
+    return ring
+
+
+def load_keyring(path: str) -> Dict[str, bytes]:
+    """The key ring in ``path``; KeyFileError naming the file when it is missing, not a regular file,
+    accessible to group or others (chmod 600), too large or malformed."""
+    path = os.fspath(path)
+    if not path:
+        raise KeyFileError("key ring: no path given")
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise KeyFileError(f"key ring {path}: does not exist (sfc run provisions one per node: "
+                           "docs/authority.md)") from None
+    except OSError as exc:
+        raise KeyFileError(f"key ring {path}: cannot stat it ({exc.strerror})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise KeyFileError(f"key ring {path}: not a regular file")
+    mode = stat.S_IMODE(st.st_mode)
+    if mode & 0o077:
+        raise KeyFileError(f"key ring {path}: mode {mode:04o} lets others than its owner read or write it; "
+                           f"chmod 600 {path}")
+    limit = 16 * MAX_KEY_FILE_BYTES
+    if st.st_size > limit:
+        raise KeyFileError(f"key ring {path}: {st.st_size} bytes, too large for a key ring (at most {limit})")
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read(limit + 1)
+    except OSError as exc:
+        raise KeyFileError(f"key ring {path}: cannot read it ({exc.strerror})") from None
+    try:
+        text = raw.decode("ascii")
+    except UnicodeDecodeError:
+        raise KeyFileError(f"key ring {path}: not ASCII text") from None
+    ring = parse_keyring(text, path)
+    if not ring:
+        raise KeyFileError(f"key ring {path}: holds no key")
+    return ring
+
+
+def write_keyring(path: str, ring: Mapping[str, bytes]) -> str:
+    """Write ``ring`` to a new file ``path`` with mode 0600 (FileExistsError if it exists)."""
+    path = os.fspath(path)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    try:
+        os.fchmod(fd, 0o600)
+        body = "".join(f"{sid} {key.hex()}\n" for sid, key in ring.items())
+        os.write(fd, ("# sfc key ring: <signer id> <hex key> (docs/authority.md)\n" + body).encode("ascii"))
+    finally:
+        os.close(fd)
+    return path
+
+
+#: who needs which keys: node role -> (its own signer id or None, the producers it verifies)
+RING_NEEDS = {
+    "plant": (PLANT_ID, ()),
+    "estimator": (ESTIMATOR_ID, (PLANT_ID,)),
+    "mpc": (MPC_ID, (ESTIMATOR_ID, PLANT_ID)),
+    "recorder": (None, (PLANT_ID, ESTIMATOR_ID, MPC_ID)),
+}
+
+
+def provision_keyrings(directory: str, roles: Iterable[str] = ("plant", "estimator", "mpc"),
+                       ids: Optional[Mapping[str, str]] = None) -> Dict[str, str]:
+    """Fresh random keys for the producers and one key ring per role in ``directory``
+    (``<role>.keyring``, mode 0600, replacing rings left there): each holds the role's own key and
+    its producers' keys only (:data:`RING_NEEDS`). ``ids`` renames signers (default id -> id).
+    Returns {role: path}."""
+    ids = dict(ids or {})
+    keys = {sid: new_key() for sid in (PLANT_ID, ESTIMATOR_ID, MPC_ID)}
+    out = {}
+    for role in roles:
+        own, producers = RING_NEEDS[role]
+        ring = {}
+        if own is not None:
+            ring[ids.get(own, own)] = keys[own]
+        for p in producers:
+            ring[ids.get(p, p)] = keys[p]
+        path = os.path.join(directory, f"{role}.keyring")
+        if os.path.lexists(path):
+            os.remove(path)
+        out[role] = write_keyring(path, ring)
+    return out
+
+
+# ------------------------------------------------------------------------------------ signing
+class LoopSigner:
+    """Signs one producer's messages: its id, its key, a sequence that only increases (shared by
+    every type it signs; consumers track it per type)."""
+
+    def __init__(self, key: bytes, signer_id: str, first_sequence: Optional[int] = None):
+        if len(key) < MIN_KEY_BYTES:
+            raise ValueError(f"a key needs at least {MIN_KEY_BYTES} bytes, got {len(key)}")
+        if not signer_id or len(signer_id) > MAX_ID_CHARS:
+            raise ValueError(f"signer id {signer_id[:MAX_ID_CHARS]!r}: 1 to {MAX_ID_CHARS} characters")
+        self._key = bytes(key)
+        self.signer_id = signer_id
+        self.sequence = int(time.time_ns() if first_sequence is None else first_sequence) - 1
+
+    @classmethod
+    def from_keyring(cls, ring: Mapping[str, bytes], signer_id: str, path: str = "") -> "LoopSigner":
+        if signer_id not in ring:
+            raise KeyFileError(f"key ring {path or ''}: no key of its own node {signer_id!r} to sign with "
+                               f"(holds {', '.join(sorted(ring)) or 'nothing'})")
+        return cls(ring[signer_id], signer_id)
+
+    def sign(self, kind: str, msg, step: Optional[int] = None,
+             stamp_ns: Optional[int] = None) -> Tuple[str, int, bytes]:
+        """(signer id, sequence, tag) for ``msg`` (step and stamp read from it unless given)."""
+        self.sequence += 1
+        step = msg_step(kind, msg) if step is None else step
+        stamp = msg_stamp_ns(msg) if stamp_ns is None else stamp_ns
+        return self.signer_id, self.sequence, tag(self._key, kind, msg, step, stamp, self.signer_id, self.sequence)
+
+    def sign_msg(self, kind: str, msg):
+        """Fill ``signer_id``, ``signer_sequence`` and ``signer_tag`` of a ROS message whose other
+        fields are final. Returns the message."""
+        sid, seq, t = self.sign(kind, msg)
+        msg.signer_id, msg.signer_sequence, msg.signer_tag = sid, seq, t
+        return msg
+
+
+# ------------------------------------------------------------------------------------ verifying
+@dataclass
+class Refusal:
+    kind: str
+    category: str
+    text: str
+    signer_id: str
+
+
+@dataclass
+class InputVerifier:
+    """A consumer's keys (``ring``: signer id -> key), which signer it trusts for each message type
+    (``trusted``), the last sequence (and tag) accepted per (signer, type), and its refusals counted
+    per (type, category) since the start and in the current report window."""
+
+    ring: Dict[str, bytes]
+    trusted: Dict[str, str]
+    last: Dict[Tuple[str, str], Tuple[int, bytes]] = field(default_factory=dict)
+    refused: Counter = field(default_factory=Counter)
+    accepted: Counter = field(default_factory=Counter)
+    window: Counter = field(default_factory=Counter)
+    window_last: Dict[Tuple[str, str], Refusal] = field(default_factory=dict)
+
+    def check(self, kind: str, msg, signer_id: str, sequence: int, auth_tag,
+              step: Optional[int] = None, stamp_ns: Optional[int] = None) -> Optional[Refusal]:
+        """None when ``msg`` of ``kind`` is signed by the signer trusted for it, its tag verifies and its
+        sequence is new; else the :class:`Refusal` (counted). Changes nothing on success: call
+        :meth:`accept` once the sample is used."""
+        bad = self._check(kind, msg, signer_id, sequence, auth_tag, step, stamp_ns)
+        if bad is None:
+            return None
+        cat, text = bad
+        r = Refusal(kind, cat, text, signer_id if isinstance(signer_id, str) and len(signer_id) <= MAX_ID_CHARS
+                    else "")
+        self.refused[(kind, cat)] += 1
+        self.window[(kind, cat)] += 1
+        self.window_last[(kind, cat)] = r
+        return r
+
+    def _check(self, kind, msg, signer_id, sequence, auth_tag, step, stamp_ns):
+        if not isinstance(signer_id, str) or len(signer_id) > MAX_ID_CHARS:
+            return OVERSIZED, f"signer_id over {MAX_ID_CHARS} characters"
+        tag_bytes = bytes(auth_tag) if auth_tag is not None else b""
+        if len(tag_bytes) not in (0, TAG_BYTES):
+            return OVERSIZED, f"signer_tag of {len(tag_bytes)} bytes (expected {TAG_BYTES})"
+        if not signer_id or not tag_bytes.strip(b"\x00"):
+            return UNSIGNED, f"unsigned {kind} (no signer_id / signer_tag)"
+        key = self.ring.get(signer_id)
+        if key is None:
+            return UNKNOWN_SIGNER, f"{kind} signed by {signer_id!r}: no key for it here"
+        try:
+            step = msg_step(kind, msg) if step is None else step
+            stamp = msg_stamp_ns(msg) if stamp_ns is None else stamp_ns
+            expected = tag(key, kind, msg, step, stamp, signer_id, sequence)
+        except (struct.error, ValueError, OverflowError, TypeError):
+            return BAD_TAG, f"{kind}: a signed field is outside its wire type"
+        if not hmac.compare_digest(expected, tag_bytes):
+            return BAD_TAG, f"{kind} tag does not verify for signer {signer_id!r} (wrong key or altered)"
+        want = self.trusted.get(kind)
+        if signer_id != want:
+            return UNTRUSTED_SIGNER, f"{kind} signed by {signer_id!r}; only {want!r} produces it here"
+        last = self.last.get((signer_id, kind))
+        if last is not None and int(sequence) <= last[0]:
+            if int(sequence) == last[0] and hmac.compare_digest(last[1], tag_bytes):
+                return DUPLICATE, f"{kind} of sequence {int(sequence)} again (already used)"
+            return REPLAYED, (f"{kind} sequence {int(sequence)} not above the last accepted {last[0]} of "
+                              f"{signer_id!r} (a replay)")
+        return None
+
+    def accept(self, kind: str, signer_id: str, sequence: int, auth_tag) -> None:
+        key = (signer_id, kind)
+        last = self.last.get(key)
+        if last is None or int(sequence) > last[0]:
+            self.last[key] = (int(sequence), bytes(auth_tag))
+        self.accepted[kind] += 1
+
+    def verify(self, kind: str, msg) -> Optional[Refusal]:
+        """:meth:`check` on a ROS message's signer fields and, when it passes, :meth:`accept`."""
+        r = self.check(kind, msg, msg.signer_id, msg.signer_sequence, msg.signer_tag)
+        if r is None:
+            self.accept(kind, msg.signer_id, msg.signer_sequence, msg.signer_tag)
+        return r
+
+    # ---------------------------------------------------------------------------- reporting
+    def refusals_text(self) -> str:
+        return " ".join(f"{k}.{c}={n}" for (k, c), n in sorted(self.refused.items()))
+
+    def take_window(self) -> Tuple[Counter, Dict[Tuple[str, str], Refusal]]:
+        """The refusals since the last call (and the last of each), and start a new window."""
+        w, last = self.window, self.window_last
+        self.window, self.window_last = Counter(), {}
+        return w, last
+
+
+def alarm_in(window: Mapping[Tuple[str, str], int]) -> bool:
+    """Whether a window of refusals holds an alarm category."""
+    return any(n and c in ALARM_CATEGORIES for (_, c), n in window.items())
+
+
+# ------------------------------------------------------------------------------------ publishers
+PLACEHOLDER_NAMES = ("_NODE_NAME_UNKNOWN_", "_NODE_NAMESPACE_UNKNOWN_")
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """A publisher of a topic as the graph shows it: fully qualified node name and endpoint gid."""
+
+    node: str
+    gid: str = ""
+
+    @property
+    def resolved(self) -> bool:
+        return not any(p in self.node for p in PLACEHOLDER_NAMES)
+
+    def label(self) -> str:
+        if self.resolved:
+            return self.node
+        return f"unknown publisher at gid {self.gid or '?'}"
+
+
+def gid_hex(gid: Sequence[int]) -> str:
+    """An endpoint gid as hex (Fast DDS: the first 12 bytes are the participant's GUID prefix, whose
+    first bytes identify the host)."""
+    return bytes(bytearray(int(b) & 0xFF for b in gid)).hex()
+
+
+class PublisherWatch:
+    """The publishers of one topic against the node that should be its only one.
+
+    :meth:`update` takes the graph's current endpoints; a publisher whose node name the graph has
+    not resolved yet (the placeholder names of a participant still being discovered) is counted as
+    foreign only when it is still unresolved at the next update (by gid), then named "unknown
+    publisher at gid ..."; a resolved foreign node is named at once; two publishers with the
+    producer's own name are an alarm (gids listed)."""
+
+    def __init__(self, topic: str, producer: str):
+        self.topic = topic
+        self.producer = producer
+        self._pending: set = set()
+        self.foreign: Tuple[str, ...] = ()
+        self.problems: Tuple[str, ...] = ()
+
+    def update(self, endpoints: Sequence[Endpoint]) -> Tuple[str, ...]:
+        own = [e for e in endpoints if e.resolved and e.node.rsplit("/", 1)[-1] == self.producer]
+        foreign = [e.label() for e in endpoints if e.resolved and e.node.rsplit("/", 1)[-1] != self.producer]
+        unresolved = {e.gid for e in endpoints if not e.resolved}
+        foreign += [f"unknown publisher at gid {g or '?'}" for g in sorted(unresolved & self._pending)]
+        self._pending = unresolved
+        problems = []
+        if foreign:
+            problems.append(f"not {self.producer!r} on {self.topic}: {', '.join(sorted(foreign)[:8])}")
+        participants = sorted({e.gid[:24] for e in own})     # the GUID prefix: one per process
+        if len(participants) > 1:
+            problems.append(f"{len(participants)} processes publish as {self.producer!r} on {self.topic} "
+                            f"(participants {', '.join(participants[:4])})")
+        self.foreign, self.problems = tuple(sorted(foreign)), tuple(problems)
+        return self.problems

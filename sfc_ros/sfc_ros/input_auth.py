@@ -1,0 +1,178 @@
+"""Producer authentication in a node (the ROS side of sfc_contract.loop_auth, docs/authority.md).
+
+A node builds one :class:`NodeAuth` from its ``authority_keyring_file`` parameter: it signs what the
+node produces (:meth:`NodeAuth.sign`) and verifies what it consumes (:meth:`NodeAuth.refuse`: True
+when the sample must not be used; the refusal is counted, nothing is logged per sample). Once per
+``report_period_s`` it checks the publishers of the topics it consumes (and of ``watch`` topics,
+e.g. /clock) against the node that should be their only one, and publishes one /diagnostics status
+``<node>: input authentication``: ERROR (the alarm) when something was refused for an alarm reason
+or a foreign publisher is on the graph, naming it (a node name, or "unknown publisher at gid ..."
+while the graph has not resolved its name), else OK. Without a key ring (``''``, development) it
+signs and verifies nothing and says so in its report (WARN).
+"""
+from __future__ import annotations
+
+from typing import Dict, Mapping, Optional
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
+
+from sfc_contract import loop_auth as la
+from sfc_ros import topics
+
+#: samples one subscription callback takes from its reader before the executor moves on
+DRAIN_MAX = 500
+#: bounds of a report's message / a value
+MAX_MESSAGE_CHARS = 480
+MAX_DETAIL_CHARS = 240
+
+
+def _bounded(text: str, n: int) -> str:
+    return text if len(text) <= n else text[: n - 3] + "..."
+
+
+def endpoints(node, topic: str):
+    """The publishers of ``topic`` as :class:`sfc_contract.loop_auth.Endpoint` (name and gid)."""
+    out = []
+    for i in node.get_publishers_info_by_topic(topic):
+        out.append(la.Endpoint(i.node_namespace.rstrip("/") + "/" + i.node_name, la.gid_hex(i.endpoint_gid)))
+    return out
+
+
+class NodeAuth:
+    """See the module docstring. ``trusted``: message kind -> (topic, trusted signer id) of what the
+    node consumes; ``watch``: further topic -> the node that should be its only publisher."""
+
+    def __init__(self, node, keyring_file: str, own_id: Optional[str],
+                 trusted: Mapping[str, tuple] = (), watch: Mapping[str, str] = (),
+                 report_period_s: float = 1.0, sign: bool = True):
+        self.node = node
+        self.name = node.get_name()
+        self.keyring_file = keyring_file
+        trusted = dict(trusted or {})
+        watch = dict(watch or {})
+        self.signer: Optional[la.LoopSigner] = None
+        self.verifier: Optional[la.InputVerifier] = None
+        log = node.get_logger()
+        if keyring_file:
+            ring = la.load_keyring(keyring_file)
+            if sign and own_id:
+                self.signer = la.LoopSigner.from_keyring(ring, own_id, keyring_file)
+            if trusted:
+                missing = sorted({sid for _, sid in trusted.values()} - set(ring))
+                if missing:
+                    raise la.KeyFileError(f"key ring {keyring_file}: no key of {', '.join(map(repr, missing))}, "
+                                          "whose messages this node verifies")
+                self.verifier = la.InputVerifier(ring, {k: sid for k, (_, sid) in trusted.items()})
+            log.info(f"input authentication on: key ring {keyring_file}"
+                     + (f", signing as {own_id!r}" if self.signer else "")
+                     + (", verifying " + ", ".join(f"{k} of {sid!r}" for k, (_, sid) in trusted.items())
+                        if trusted else ""))
+        else:
+            log.warn("authority_keyring_file is '': this node's messages go out unsigned and its inputs are "
+                     "used unverified (development; docs/authority.md)")
+        self.watches: Dict[str, la.PublisherWatch] = {}
+        for kind, (topic, sid) in trusted.items():
+            self.watches[topic] = la.PublisherWatch(topic, sid)
+        for topic, producer in watch.items():
+            self.watches[topic] = la.PublisherWatch(topic, producer)
+        self.alarms = 0
+        self.pub_diag = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 100)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._timer = node.create_timer(report_period_s, self.report, clock=self._steady)
+        self.stamp_s = 0.0          # the node sets the sim time its reports carry
+
+    # ------------------------------------------------------------------------------ use
+    def subscribe(self, msg_type, topic: str, callback, qos, **kwargs):
+        """A subscription whose callback, after its sample, takes what else the reader holds (up to
+        :data:`DRAIN_MAX`) and hands each to ``callback`` in order: a flood of forged samples costs one
+        executor wake-up (a few hundred microseconds in rclpy) per batch, not per sample, so the
+        producer's sample behind them is reached in time."""
+        holder = []
+
+        def drained(msg):
+            callback(msg)
+            sub = holder[0]
+            for _ in range(DRAIN_MAX):
+                with sub.handle:
+                    got = sub.handle.take_message(msg_type, False)
+                if got is None:
+                    break
+                callback(got[0])
+
+        sub = self.node.create_subscription(msg_type, topic, drained, qos, **kwargs)
+        holder.append(sub)
+        return sub
+
+    def sign(self, kind: str, msg):
+        """Sign ``msg`` (final otherwise) as this node; no-op without a key ring. Returns msg."""
+        if self.signer is not None:
+            sid, seq, t = self.signer.sign(kind, msg)
+            msg.signer_id, msg.signer_sequence, msg.signer_tag = sid, seq, list(t)
+        return msg
+
+    def refuse(self, kind: str, msg) -> bool:
+        """True when ``msg`` must not be used (counted per reason); False when it verified (its sequence
+        is then taken) or when this node verifies nothing."""
+        v = self.verifier
+        if v is None:
+            return False
+        tag = msg.signer_tag
+        tag = tag.tobytes() if hasattr(tag, "tobytes") else bytes(bytearray(tag))
+        r = v.check(kind, msg, msg.signer_id, msg.signer_sequence, tag)
+        if r is None:
+            v.accept(kind, msg.signer_id, msg.signer_sequence, tag)
+            return False
+        return True
+
+    # ------------------------------------------------------------------------------ report
+    def report(self) -> None:
+        try:
+            problems = []
+            for topic, w in self.watches.items():
+                problems += w.update(endpoints(self.node, topic))
+        except Exception:        # shutting down: the graph is gone
+            return
+        window, last = self.verifier.take_window() if self.verifier is not None else ({}, {})
+        alarm = bool(problems) or la.alarm_in(window)
+        n = sum(window.values())
+        ranked = sorted(window.items(), key=lambda kv: (-kv[1], kv[0]))
+        if n:
+            problems.append(f"refused {n} ({', '.join(f'{k} {c} {m}' for (k, c), m in ranked[:6])})")
+        if alarm:
+            self.alarms += 1
+            level, head = DiagnosticStatus.ERROR, "ALARM"
+        elif self.verifier is None and self.signer is None:
+            level, head = DiagnosticStatus.WARN, "input authentication OFF (development)"
+        elif n:
+            level, head = DiagnosticStatus.WARN, "input authentication"
+        else:
+            level, head = DiagnosticStatus.OK, "input authentication ok"
+        message = _bounded(head + (": " + "; ".join(problems) if problems else ""), MAX_MESSAGE_CHARS)
+        values = {"input_authentication": "on" if (self.verifier or self.signer) else "off (development)",
+                  "foreign_publishers": ", ".join(sorted({f for w in self.watches.values() for f in w.foreign})),
+                  "refused_in_window": str(n),
+                  "refused_by_reason": self.verifier.refusals_text() if self.verifier else "",
+                  "accepted": " ".join(f"{k}={m}" for k, m in sorted(self.verifier.accepted.items()))
+                  if self.verifier else "",
+                  "alarms": str(self.alarms)}
+        for (k, c), r in sorted(last.items()):
+            values[f"last.{k}.{c}"] = _bounded(r.text, MAX_DETAIL_CHARS)
+        if problems and alarm:
+            self.node.get_logger().warn(message, throttle_duration_sec=1.0)
+        st = DiagnosticStatus(name=f"{self.name}: input authentication", hardware_id=self.name,
+                              level=level, message=message)
+        st.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        da = DiagnosticArray()
+        da.header.stamp = self.node.get_clock().now().to_msg() if self.stamp_s is None else _time(self.stamp_s)
+        da.status = [st]
+        try:
+            self.pub_diag.publish(da)
+        except Exception:
+            pass
+
+
+def _time(t_s: float):
+    from sfc_ros.time import to_time_msg
+
+    return to_time_msg(t_s)
