@@ -13,6 +13,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/FlowSetpoint.msg"
   "msg/NarxState.msg"
   "msg/MpcDiagnostics.msg"
+  "msg/ModeRequest.msg"
   DEPENDENCIES std_msgs builtin_interfaces
 )
 

@@ -21,6 +21,11 @@ def test_subscription_qos_matches_every_publisher(ros_available):
     assert (q.reliability, q.durability) == (R.RELIABLE, D.VOLATILE)
     q = subscription_qos([rel_vol, be_vol], 10)   # one best-effort writer: reliable would not match
     assert (q.reliability, q.durability) == (R.BEST_EFFORT, D.VOLATILE)
+    # reliable readers keep all (a foreign writer's flood cannot evict a sample), best effort the last N
+    from rclpy.qos import HistoryPolicy as H
+
+    assert subscription_qos([rel_tl], 500).history == H.KEEP_ALL
+    assert subscription_qos([rel_vol, be_vol], 10).history == H.KEEP_LAST
 
 
 def test_qos_dict_round_trip(ros_available):

@@ -39,6 +39,19 @@ def test_recorder_keeps_every_message_under_a_setpoint_flood(tmp_path, ros_domai
     assert res["lost_total"] == 0, res
 
 
+def test_recorder_keeps_every_authorized_sample_when_the_flood_takes_the_controllers_name(tmp_path, ros_domain):
+    """Issue 18: a 2000 msg/s flood from a rogue named sfc_mpc_node while the recorder stalls 2 s (a
+    loaded machine): every step's messages of the three nodes are still in the bag (the recorder's
+    reliable readers keep all: a foreign writer cannot evict the MPC's sample; with keep-last 1000
+    the genuine setpoint of a step was lost and sfc run ended 'incomplete')."""
+    from sfc_cli.bench_bags import measure_flood
+
+    res = measure_flood(12, rate_hz=2000.0, domain_id=ros_domain, workdir=str(tmp_path),
+                        rogue_node_name="sfc_mpc_node", stall_recorder_s=2.0)
+    assert res["flood_published"] > 5000, res
+    assert res["lost_total"] == 0, res
+
+
 def test_full_disk_stops_recording_with_one_line_and_a_readable_bag(tmp_path, ros_domain):
     with tmpfs(tmp_path / "small", size="256k") as small:
         bag = f"{small}/bag"

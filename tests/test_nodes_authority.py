@@ -222,17 +222,25 @@ def test_invalid_flood_nan_and_100kB_strings_loses_no_authorized_answer(ros_avai
     assert len(text) < 2000 * (wall + 10), len(text)
 
 
-def test_manual_mode_is_switched_at_run_time_and_only_the_operator_commands(ros_available, ros_domain, tmp_path,
-                                                                             steady_file, key_file):
-    """command_mode set to manual through the parameter service while the responder commands: the
-    plant logs the change and reports it; from then on the responder's setpoints are refused, the
-    operator's signed manual ones applied (the operator is a signing rogue_publisher named sfc_operator,
-    answering the awaited step)."""
+def test_manual_mode_is_switched_by_a_signed_operator_request_and_only_the_operator_commands(
+        ros_available, ros_domain, tmp_path, steady_file, key_file):
+    """command_mode through the parameter service: refused with the reason. A request signed with
+    another key (`sfc operator mode manual --key OTHER`): refused, exit 1, an alarm. The operator's
+    signed request (`sfc operator mode manual --key K`): applied, logged with its signer and sequence,
+    reported; from then on the responder's setpoints are refused, the operator's signed manual ones
+    applied (the operator is a signing rogue_publisher named sfc_operator, answering the awaited step)."""
+    import os
+    import subprocess
+
     import rclpy
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
     from rclpy.executors import SingleThreadedExecutor
 
+    from sfc_contract.authority import create_key_file
+
+    sfc = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "bin", "sfc")
+    other_key = create_key_file(str(tmp_path / "other.key"))
     bag = tmp_path / "bag"
     with Graph(ros_domain, str(tmp_path / "logs")) as graph:
         rec = start_recorder(graph, bag)
@@ -254,19 +262,30 @@ def test_manual_mode_is_switched_at_run_time_and_only_the_operator_commands(ros_
             ex = SingleThreadedExecutor(context=ctx)
             ex.add_node(node)
             ex.spin_until_future_complete(fut, timeout_sec=10.0)
-            assert fut.result() is not None and fut.result().results[0].successful
-            operator = start_rogue(graph, "--rate-hz", "200", "--duration-s", "4", "--kind", "valid",
-                                   "--node-name", "sfc_operator", "--controller-id", "sfc_operator",
-                                   "--source", "manual", "--key-file", key_file, "--q-tm-ml-min", "800")
-            operator.wait(timeout=30)
+            result = fut.result().results[0]
+            assert not result.successful and "read-only at run time" in result.reason
+            assert "sfc operator mode" in result.reason
             ex.shutdown(timeout_sec=1.0)
             node.destroy_node()
         finally:
             rclpy.try_shutdown(context=ctx)
+        env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
+        forged = subprocess.run([sfc, "operator", "mode", "manual", "--key", other_key, "--timeout", "20"],
+                                capture_output=True, text=True, timeout=120, env=env)
+        assert forged.returncode == 1, forged
+        assert "the plant refused the request" in forged.stderr and "does not verify" in forged.stderr
+        ok = subprocess.run([sfc, "operator", "mode", "manual", "--key", key_file, "--timeout", "30"],
+                            capture_output=True, text=True, timeout=120, env=env)
+        assert ok.returncode == 0, ok
+        assert "command_mode manual confirmed by sfc_plant" in ok.stdout and "operator-signed request" in ok.stdout
+        operator = start_rogue(graph, "--rate-hz", "200", "--duration-s", "4", "--kind", "valid",
+                               "--node-name", "sfc_operator", "--controller-id", "sfc_operator",
+                               "--source", "manual", "--key-file", key_file, "--q-tm-ml-min", "800")
+        operator.wait(timeout=30)
         text = stop_clean(plant)
         time.sleep(0.3)
         assert rec.stop() == 0, rec.tail()
-    assert "command_mode controller -> manual" in text and "unidentified client" in text
+    assert "command_mode controller -> manual" in text and "operator-signed request (signer 'sfc_operator'" in text
     applied = applied_of(bag)
     sources = [(a.source, a.controller_id, a.held) for a in applied]
     first_manual = next(i for i, s in enumerate(sources) if s[0] == "manual" and not s[2])
@@ -280,5 +299,5 @@ def test_manual_mode_is_switched_at_run_time_and_only_the_operator_commands(ros_
                                   for a in operator_steps)
     reports = authority_reports(bag)
     assert any(kv["command_mode"] == "manual" and "controller -> manual" in kv["last_mode_change"]
-               for _, _, kv in reports)
+               and "operator-signed request" in kv["last_mode_change"] for _, _, kv in reports)
     assert window_counts(reports).get("not_in_command", 0) > 0          # the responder, refused

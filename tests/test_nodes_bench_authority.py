@@ -7,7 +7,10 @@ import pytest
 pytestmark = pytest.mark.ros
 
 FIGURES = {"lockstep_signed_steps_per_10s", "flood_lockstep_steps_per_10s", "flood_lockstep_ratio",
-           "flood_invalid_lockstep_steps_per_10s", "flood_rogue_msgs_per_s", "flood_misses"}
+           "flood_invalid_lockstep_steps_per_10s", "flood_rogue_msgs_per_s", "flood_misses",
+           "lockstep_signed_all_steps_per_10s", "flood_inputs_lockstep_steps_per_10s",
+           "flood_inputs_lockstep_ratio", "flood_inputs_rogue_msgs_per_s", "loop_auth_sign_us",
+           "loop_auth_verify_us"}
 
 
 @pytest.mark.slow
@@ -30,3 +33,20 @@ def test_flooded_signed_lockstep_completes_every_step(ros_available, ros_domain)
     r = bench_authority.measure(30, rogue="valid", domain_id=ros_domain)
     assert r["steps"] == 30 and r["misses"] == 0 and r["refused"] > 0, r
     assert r["rogue"]["published"] > 0 and r["rogue"]["subscribers"] >= 1, r["rogue"]
+
+
+def test_input_flooded_all_signed_lockstep_completes_every_step(ros_available, ros_domain):
+    """The benchmark's input-flooded loop: every loop message signed and verified, forged outlet and
+    state samples from two rogues; every step answered, none missed."""
+    from sfc_cli import bench_authority
+
+    r = bench_authority.measure(30, input_flood=True, domain_id=ros_domain)
+    assert r["steps"] == 30 and r["misses"] == 0, r
+    assert r["rogue"]["rate_hz_achieved"] > 0, r["rogue"]
+
+
+def test_sign_and_verify_cost_is_measured():
+    from sfc_cli import bench_authority
+
+    sign_us, verify_us = bench_authority.sign_verify_cost_us(200)
+    assert sign_us > 0 and verify_us > 0

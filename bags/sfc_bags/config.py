@@ -54,7 +54,8 @@ class RecorderConfig:
                                 "'' = off")
     discovery_period_s: float = param(0.25, "period of the graph poll that subscribes new topics [s]",
                                       lo=0.01, hi=60.0)
-    queue_depth: int = param(1000, "depth of every recording subscription (keep last)", lo=1, hi=1_000_000)
+    queue_depth: int = param(1000, "depth of a best-effort recording subscription (keep last); reliable ones "
+                             "keep all", lo=1, hi=1_000_000)
     record_clock: bool = param(True, "record /clock even when topics/topic_regex would not select it")
     custom_data: Tuple[str, ...] = param((), "key=value pairs stored in metadata.yaml custom_data",
                                          ros_default=[""])

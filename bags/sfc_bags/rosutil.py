@@ -74,11 +74,16 @@ def dict_to_qos(d: dict, depth: int | None = None) -> QoSProfile:
 
 def subscription_qos(publisher_qos: list[QoSProfile], depth: int) -> QoSProfile:
     """QoS a recorder subscription needs to match every publisher (rosbag2's adaptation):
-    reliable only if all publishers are reliable, transient local only if all are."""
+    reliable only if all publishers are reliable, transient local only if all are; reliable ones
+    keep all samples, best-effort ones the last ``depth``."""
     reliable = bool(publisher_qos) and all(q.reliability == ReliabilityPolicy.RELIABLE
                                            for q in publisher_qos)
     transient = bool(publisher_qos) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL
                                             for q in publisher_qos)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+    # a reliable reader keeps all: with keep-last, a flood from a foreign writer (issue 18: a rogue
+    # named like the controller, 2000 msg/s, the recorder stalled 2 s) evicted the controller's sample
+    # from the shared history before the recorder took it; keep-all never evicts (a full reader makes
+    # the writers resend). Best effort cannot be resent anyway: it keeps the last ``depth``.
+    return QoSProfile(history=HistoryPolicy.KEEP_ALL if reliable else HistoryPolicy.KEEP_LAST, depth=depth,
                       reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE)

@@ -11,7 +11,7 @@ sfc_mpc_node:
     model_path: ""                          # artifact JSON; empty: the shipped sfc_mpc_node/models/<model_kind>.json
     w_cryst_source: state                   # w_cryst of the NarxState (state) or of the latest /sfc/plant/feed (feed)
     sample_time_s: 50.0                     # the graph's sample time [s]; the artifact must be trained at it
-    force_failure: ""                       # fault injection, settable at run time: non-empty = every solve fails
+    force_failure: ""                       # fault injection, set at start (read-only at run time): non-empty = every solve fails
     authority_key_file: ""                  # command authority key (docs/authority.md); '' = unsigned setpoints
     authority_keyring_file: ""              # own key + the estimator's and plant's (docs/authority.md); '' = unverified
     authority_estimator_id: sfc_estimator   # the only producer of the NARX state

@@ -13,7 +13,7 @@ sfc_recorder:
     flush_interval_s: 0.5             # and at the latest after this wall time [s] (a SIGKILL loses at most this)
     flush_on_topic: /sfc/plant/outlet # and when a message of this topic arrives (one chunk per control step); '' = off
     discovery_period_s: 0.25          # graph poll for new topics [s]
-    queue_depth: 1000                 # depth of every recording subscription (keep last)
+    queue_depth: 1000                 # depth of a best-effort recording subscription (reliable: keep all)
     record_clock: true                # record /clock even when topics / topic_regex would not select it
     custom_data: [""]                 # key=value pairs for metadata.yaml custom_data; [''] = none
     include_hidden_topics: false      # also record hidden topics (a path element starting with '_')

@@ -16,7 +16,9 @@ Arguments:
   authority_key_file  the deployment's command authority key (docs/authority.md: hex, mode 0600),
                     given to the plant and the MPC; 'auto' (default) makes a fresh random key for
                     this launch in a new private temporary directory. The command authority is
-                    always on: '' is refused (run the nodes by hand for an unauthenticated test)
+                    always on: '' is refused (run the nodes by hand for an unauthenticated test).
+                    The plant, estimator and MPC get fresh key rings per launch (producer
+                    authentication of the loop's messages) in another new private directory.
 
 The graph -- which nodes, their parameter files, the scenario's values on top, the end of the
 run -- is sfc_contract.graph.closed_loop_graph's, the same specification `sfc run` and the
@@ -39,6 +41,7 @@ from launch_ros.actions import Node
 
 from sfc_contract.authority import create_key_file, load_key
 from sfc_contract.graph import NODE_TABLE, closed_loop_graph
+from sfc_contract.loop_auth import provision_keyrings
 from sfc_contract.scenario import DEFAULT_SCENARIO, load_scenario
 
 #: the roles whose parameter file is a launch argument <role>_params
@@ -71,7 +74,10 @@ def _graph(context):
         scenario, arg["model_kind"], output_dir=arg["output_dir"],
         record=arg["record"].lower() == "true", live=arg["live"].lower() == "true",
         live_port=int(arg["live_port"]), authority_key_file=_authority_key(arg["authority_key_file"]),
-        params_files={role: arg[f"{role}_params"] for role in FILE_ROLES})
+        params_files={role: arg[f"{role}_params"] for role in FILE_ROLES},
+        # producer authentication (docs/authority.md): fresh key rings per launch, one per node,
+        # mode 0600, in a new private directory
+        authority_keyrings=provision_keyrings(tempfile.mkdtemp(prefix="sfc-keyrings-")))
     actions, end = [], None
     for node in spec.nodes:
         action = Node(package=node.package, executable=node.executable, name=node.name, output="screen",

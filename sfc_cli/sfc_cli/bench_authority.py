@@ -11,7 +11,19 @@ very step the plant waits for with valid flows and a faked source / controller_i
 ``flood_lockstep_ratio``           the two as a ratio (median of the repeats, interleaved)
 ``flood_invalid_lockstep_steps_per_10s``  with 4800 msg/s of NaN and 100 kB-source setpoints
 ``flood_rogue_msgs_per_s``         what the rogue achieved; ``flood_misses`` lockstep misses under
-                                   both floods (0 expected: no authorized answer lost)
+                                   the floods (0 expected: no authorized answer lost)
+``lockstep_signed_all_steps_per_10s``  every loop message signed and verified (docs/authority.md,
+                                   "The controller's inputs"): the plant signs outlet / feed /
+                                   applied setpoint, the estimator verifies them and signs its state,
+                                   the responder verifies the state (as the MPC does) and signs its
+                                   answer; interleaved with ``lockstep_signed_steps_per_10s``
+``flood_inputs_lockstep_steps_per_10s`` / ``flood_inputs_lockstep_ratio``  the same, all signed,
+                                   under 5000 msg/s of forged samples in total: a rogue at 2500 msg/s
+                                   of outlet samples of the next step with 0.3 x the sizes and one at
+                                   2500 msg/s of NARX states with 0.6 x the history (target >= 0.5 of
+                                   the all-signed rate)
+``loop_auth_sign_us`` / ``loop_auth_verify_us``  per message (an outlet sample and a NARX state of lag
+                                   4, the mean of the two; in-process, 4000 each)
 
 The plant reports its throughput (steps per 10 s of wall time from step 0 to max_steps) in its log.
 """
@@ -26,6 +38,7 @@ import time
 
 from sfc_cli.bench_graph import PLANT_COMMON, _domain, _plant_report
 from sfc_contract.authority import create_key_file
+from sfc_contract.loop_auth import provision_keyrings
 from sfc_contract.paths import bringup_file
 from sfc_ros.launcher import Graph, release_domain
 
@@ -34,63 +47,124 @@ INVALID_RATE_HZ = 4800.0
 
 
 def measure(n_steps: int, rogue: str | None = None, rate_hz: float = ROGUE_RATE_HZ,
-            domain_id: int | None = None, timeout_s: float = 180.0) -> dict:
+            domain_id: int | None = None, timeout_s: float = 180.0, signed_all: bool = False,
+            input_flood: bool = False) -> dict:
     """The signed lockstep loop for n_steps, with a rogue of ``rogue`` kind (valid | mixed) or none;
-    steps, wall_s, steps_per_10s, misses, refused, the rogue's report, logs."""
+    ``signed_all``: every loop message signed and verified (key rings); ``input_flood``: (all signed)
+    two rogues forging outlet and state samples at rate_hz / 2 each. Steps, wall_s, steps_per_10s,
+    misses, refused, the rogues' reports, logs."""
     domain, allocated = _domain(domain_id)
     logs = tempfile.mkdtemp(prefix="sfc-bench-authority-")
     key = create_key_file(os.path.join(logs, "authority.key"))
+    signed_all = signed_all or input_flood
+    rings = provision_keyrings(logs) if signed_all else {}
     report: dict = {}
     try:
         with Graph(domain, logs) as graph:
-            graph.start("estimator", "sfc_estimator", "estimator_node", {"use_sim_time": True},
+            graph.start("estimator", "sfc_estimator", "estimator_node",
+                        {"use_sim_time": True, "authority_keyring_file": rings.get("estimator", "")},
                         params_files=[str(bringup_file("config", "estimator.yaml"))])
             graph.start("responder", "sfc_testing", "responder",
                         {"trigger": "narx_state", "source": "mpc", "use_sim_time": True,
-                         "authority_key_file": key})
-            flood = None
+                         "authority_key_file": key, "authority_keyring_file": rings.get("mpc", "")})
+            floods = []
             if rogue:
-                flood = graph.start("rogue", "sfc_testing", "rogue_publisher",
-                                    args=["--rate-hz", str(rate_hz), "--duration-s", str(timeout_s),
-                                          "--kind", rogue, "--controller-id", "sfc_responder"])
+                floods.append(graph.start("rogue", "sfc_testing", "rogue_publisher",
+                                          args=["--rate-hz", str(rate_hz), "--duration-s", str(timeout_s),
+                                                "--kind", rogue, "--controller-id", "sfc_responder"]))
+            if input_flood:
+                half = str(rate_hz / 2)
+                floods.append(graph.start("rogue_outlet", "sfc_testing", "rogue_publisher", args=[
+                    "--topic", "outlet", "--kind", "scaled", "--scale", "0.3", "--step-offset", "1",
+                    "--rate-hz", half, "--duration-s", str(timeout_s), "--node-name", "sfc_rogue_outlet"]))
+                floods.append(graph.start("rogue_state", "sfc_testing", "rogue_publisher", args=[
+                    "--topic", "narx_state", "--kind", "scaled", "--scale", "0.6",
+                    "--rate-hz", half, "--duration-s", str(timeout_s), "--node-name", "sfc_rogue_state"]))
             plant = graph.start("plant", "sfc_plant", "plant_node",
                                 dict(PLANT_COMMON, max_steps=int(n_steps), mode="lockstep",
                                      lockstep_timeout_s=2.0, authority_key_file=key,
-                                     authority_controller="sfc_responder"),
+                                     authority_controller="sfc_responder",
+                                     authority_keyring_file=rings.get("plant", "")),
                                 params_files=[str(bringup_file("config", "plant.yaml"))])
-            if flood is not None:
+            if floods:
                 time.sleep(0.5)        # the flood is on before the plant's step 0 (its startup settles 1 s)
             r = _plant_report(plant, timeout_s)
-            if flood is not None:
+            rates = []
+            for flood in floods:
                 flood.stop(signal.SIGINT, timeout_s=10)
                 lines = [ln for ln in flood.output().splitlines() if ln.startswith("{")]
-                report = json.loads(lines[-1]) if lines else {}
+                rep = json.loads(lines[-1]) if lines else {}
+                rates.append(float(rep.get("rate_hz_achieved", 0.0)))
+                report = rep if not input_flood else report
+            if input_flood:
+                report = {"rate_hz_achieved": sum(rates)}
     finally:
         if allocated:
             release_domain(domain)
     return dict(r, steps_per_10s=10.0 * r["steps"] / r["wall_s"], rogue=report, logs=logs)
 
 
+def sign_verify_cost_us(n: int = 4000) -> tuple[float, float]:
+    """Mean microseconds to sign and to verify one loop message (an outlet sample and a lag-4 NARX
+    state, real sfc_interfaces messages, in this process)."""
+    from sfc_contract import loop_auth as la
+    from sfc_contract.authority import new_key
+    from sfc_interfaces.msg import NarxState, OutletMeasurement
+
+    key = new_key()
+    om = OutletMeasurement(step=7, t_pm_k=300.0, t_tm_k=301.0, c_pm_kgkg=0.1, d10_m=1e-4, d50_m=2e-4,
+                           d90_m=3e-4, particle_count=1000)
+    sm = NarxState(step=7, lag=4, output_names=["t_pm_k", "t_tm_k", "c_pm_kgkg", "d10_m", "d50_m", "d90_m"],
+                   input_names=["q_pm_m3s", "q_tm_m3s", "q_air_m3s", "w_cryst"], y_history=[0.1] * 24,
+                   u_history=[1e-7] * 16, w_cryst=0.01, valid=True)
+    sign, verify = [], []
+    for kind, msg, producer in ((la.OUTLET, om, la.PLANT_ID), (la.NARX_STATE, sm, la.ESTIMATOR_ID)):
+        signer = la.LoopSigner(key, producer)
+        v = la.InputVerifier({producer: key}, {kind: producer})
+        t0 = time.perf_counter()
+        signed = [signer.sign(kind, msg) for _ in range(n)]
+        sign.append((time.perf_counter() - t0) / n)
+        t0 = time.perf_counter()
+        for sid, seq, tag in signed:
+            assert v.check(kind, msg, sid, seq, tag) is None
+            v.accept(kind, sid, seq, tag)
+        verify.append((time.perf_counter() - t0) / n)
+    return 1e6 * statistics.mean(sign), 1e6 * statistics.mean(verify)
+
+
 def run(quick: bool = False) -> list[tuple[str, float, str]]:
     n = 100 if quick else 300
     repeats = 1 if quick else 2
-    clean, flood = [], []
-    rates, misses = [], 0
+    clean, flood, signed_all, input_flood = [], [], [], []
+    rates, misses, input_rates = [], 0, []
     for _ in range(repeats):          # interleaved: the machine's load drifts between runs
         clean.append(measure(n)["steps_per_10s"])
+        signed_all.append(measure(n, signed_all=True)["steps_per_10s"])
         f = measure(n, rogue="valid")
         flood.append(f["steps_per_10s"])
         misses += f["misses"]
         rates.append(float(f["rogue"].get("rate_hz_achieved", 0.0)))
+        fi = measure(n, input_flood=True)
+        input_flood.append(fi["steps_per_10s"])
+        misses += fi["misses"]
+        input_rates.append(float(fi["rogue"].get("rate_hz_achieved", 0.0)))
     inv = measure(n, rogue="mixed", rate_hz=INVALID_RATE_HZ)
     misses += inv["misses"]
     c, f = statistics.median(clean), statistics.median(flood)
+    a, fi = statistics.median(signed_all), statistics.median(input_flood)
+    sign_us, verify_us = sign_verify_cost_us(1000 if quick else 4000)
     return [("lockstep_signed_steps_per_10s", round(c, 1), "steps"),
+            ("lockstep_signed_all_steps_per_10s", round(a, 1), "steps"),
             ("flood_lockstep_steps_per_10s", round(f, 1), "steps"),
             ("flood_lockstep_ratio", round(f / c, 3) if c else 0.0, "x"),
             ("flood_invalid_lockstep_steps_per_10s", round(inv["steps_per_10s"], 1), "steps"),
             ("flood_rogue_msgs_per_s", round(statistics.median(rates), 1), "msg/s"),
-            ("flood_misses", float(misses), "steps")]
+            ("flood_inputs_lockstep_steps_per_10s", round(fi, 1), "steps"),
+            ("flood_inputs_lockstep_ratio", round(fi / a, 3) if a else 0.0, "x"),
+            ("flood_inputs_rogue_msgs_per_s", round(statistics.median(input_rates), 1), "msg/s"),
+            ("flood_misses", float(misses), "steps"),
+            ("loop_auth_sign_us", round(sign_us, 2), "us"),
+            ("loop_auth_verify_us", round(verify_us, 2), "us")]
 
 
 if __name__ == "__main__":

@@ -77,8 +77,12 @@ FLOOD_RATE_HZ = 5000.0
 
 
 def measure_flood(control_steps: int, rate_hz: float = FLOOD_RATE_HZ, domain_id: int | None = None,
-                  workdir: str | None = None) -> dict:
-    """The closed loop under a setpoint flood (see the module docstring): what the bag lost."""
+                  workdir: str | None = None, rogue_node_name: str = "sfc_rogue",
+                  stall_recorder_s: float = 0.0) -> dict:
+    """The closed loop under a setpoint flood (see the module docstring): what the bag lost.
+    ``rogue_node_name``: the flood's node name (``sfc_mpc_node``: it takes the controller's);
+    ``stall_recorder_s``: SIGSTOP the recorder that long once, 3 s after the plant started (a
+    recorder stalled by load, while the flood fills its reader)."""
     import signal
     import time
 
@@ -106,10 +110,15 @@ def measure_flood(control_steps: int, rate_hz: float = FLOOD_RATE_HZ, domain_id:
             start("mpc")
             flood = graph.start("flood", "sfc_testing", "rogue_publisher", args=[
                 "--kind", "valid", "--steps", "follow", "--rate-hz", str(rate_hz),
-                "--duration-s", "100000", "--wait-timeout-s", "120"])
+                "--duration-s", "100000", "--wait-timeout-s", "120", "--node-name", rogue_node_name])
             time.sleep(1.0)
             t0 = time.monotonic()
             plant = start("plant")
+            if stall_recorder_s > 0:
+                time.sleep(3.0)
+                rec.send_signal(signal.SIGSTOP)
+                time.sleep(stall_recorder_s)
+                rec.send_signal(signal.SIGCONT)
             plant.wait(timeout=1800)
             flood.send_signal(signal.SIGINT)
             flood.wait(timeout=60)

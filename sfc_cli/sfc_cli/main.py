@@ -23,6 +23,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "analyze": ("sfc_cli.analyze:main", "turn a bag into tables, figures and control KPIs"),
     "repair": ("sfc_bags.repair:main", "rewrite a killed (truncated) bag into a complete one"),
     "bench": ("sfc_cli.bench:main", "run the benchmarks and print 'name: value unit' lines"),
+    "operator": ("sfc_cli.operator:main", "operator commands to a running plant (sfc operator mode manual --key FILE)"),
     "sweep": ("sfc_cli.sweep:main", "run a closed-loop case study for several models and tabulate it"),
 }
 

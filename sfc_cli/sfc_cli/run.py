@@ -20,9 +20,11 @@ import time
 
 from sfc_bags.reader import BagError
 from sfc_cli import completeness, two_hosts
+from sfc_cli.alarms import EXIT_ALARM, AlarmSummary, alarms_in_bag
 from sfc_contract import paths
 from sfc_contract.authority import fresh_key_file
 from sfc_contract.graph import GraphSpec, closed_loop_graph
+from sfc_contract.loop_auth import provision_keyrings
 from sfc_contract.outputs import OutputError
 from sfc_contract.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
 from sfc_ros.launcher import Graph
@@ -37,14 +39,14 @@ def scenario_from_args(args) -> Scenario:
         d90_max_m=None if args.d90_max_um is None else args.d90_max_um * 1e-6)
 
 
-def graph_spec(args, scenario: Scenario, authority_key_file: str = "") -> GraphSpec:
+def graph_spec(args, scenario: Scenario, authority_key_file: str = "", keyrings=None) -> GraphSpec:
     """The graph of this run (sfc_contract.graph, the one the launch file starts)."""
     return closed_loop_graph(scenario, args.model, model_path=args.model_path, output_dir=args.out,
                              record=args.record, live=getattr(args, "live", False),
                              live_port=getattr(args, "live_port", 8765),
                              live_address=getattr(args, "live_address", "127.0.0.1"),
                              open_loop=getattr(args, "open_loop", False),
-                             authority_key_file=authority_key_file)
+                             authority_key_file=authority_key_file, authority_keyrings=keyrings)
 
 
 def run_closed_loop(args) -> dict:
@@ -61,7 +63,10 @@ def run_closed_loop(args) -> dict:
     # command authority (docs/authority.md): a fresh key per run (mode 0600) in the run's log
     # directory, held by the plant and the one controller it accepts
     os.makedirs(log_dir, exist_ok=True)
-    spec = graph_spec(args, scenario, fresh_key_file(os.path.join(log_dir, "authority.key")))
+    # producer authentication (docs/authority.md): a key ring per node (mode 0600) with its own key
+    # and its producers' only, fresh per run (recorder.keyring: every producer's, to check the bag)
+    rings = provision_keyrings(log_dir, roles=("plant", "estimator", "mpc", "recorder"))
+    spec = graph_spec(args, scenario, fresh_key_file(os.path.join(log_dir, "authority.key")), rings)
     t0 = time.monotonic()
     hosts, faults = two_hosts.open_from_args(args)    # --two-hosts: two network namespaces
     with two_hosts.closing(hosts), Graph(args.domain_id, log_dir) as graph:
@@ -164,14 +169,17 @@ def main(argv: list[str] | None = None) -> int:
         if not args.record:      # no bag: nothing to check or analyse
             print(no_record_summary(result, scenario))
             return 0
+        # an authority alarm during the run (a rogue on an input or /sfc/setpoint, forged or replayed
+        # samples refused, a second /clock) ends the run with EXIT_ALARM, before any other code
+        alarms = alarms_in_bag(result["bag"]) if args.record else AlarmSummary()
         # every control step's messages in the bag (sfc_cli.completeness), else exit 3
         check = completeness.check_bag(result["bag"], scenario.max_steps) if args.record else None
         if check is not None and not check.complete and not args.allow_incomplete:
-            for line in check.lines():
+            for line in check.lines() + alarms.lines():
                 print(f"sfc run: {line}", file=sys.stderr)
             print(f"sfc run: {result['bag']} is incomplete: no KPIs (--allow-incomplete to "
                   "compute them anyway)", file=sys.stderr)
-            return 3
+            return EXIT_ALARM if alarms.any else 3
         from sfc_cli.kpi import format_kpis, kpis_from_bag
 
         kpis = kpis_from_bag(result["bag"], scenario.d90_max_m)
@@ -195,4 +203,8 @@ def main(argv: list[str] | None = None) -> int:
     warnings = applied_warnings(kpis, allow_holds=args.allow_holds)
     for line in warnings:
         print(f"sfc run: WARNING: {line}", file=sys.stderr)
+    for line in alarms.lines():
+        print(f"sfc run: {line}", file=sys.stderr)
+    if alarms.any:
+        return EXIT_ALARM
     return 3 if warnings else 0

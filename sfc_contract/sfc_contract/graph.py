@@ -121,13 +121,16 @@ def closed_loop_graph(scenario: Scenario, model_kind: str, *, model_path: str = 
                       output_dir: str = "", record: bool = True, live: bool = False,
                       live_port: int = 8765, live_address: str = "127.0.0.1",
                       open_loop: bool = False, authority_key_file: str = "",
-                      params_files: Optional[Mapping[str, str]] = None) -> GraphSpec:
+                      params_files: Optional[Mapping[str, str]] = None,
+                      authority_keyrings: Optional[Mapping[str, str]] = None) -> GraphSpec:
     """The graph of one experiment: the plant (lockstep, owns /clock), the estimator, the MPC (or
     with ``open_loop`` the open-loop planner in its place), the recorder writing ``output_dir``
     when ``record``, the Foxglove bridge when ``live``. ``model_path`` '' = the shipped artifact
     of ``model_kind`` (FileNotFoundError when it is missing). ``authority_key_file``: the command
     authority key shared by the plant and the controller ('' = the authority off: development).
-    ``params_files``: role -> parameter file instead of the shipped one."""
+    ``params_files``: role -> parameter file instead of the shipped one. ``authority_keyrings``: role
+    -> the node's key ring (sfc_contract.loop_auth.provision_keyrings: producer authentication of
+    the loop's messages) for the plant, the estimator and the MPC (the open-loop node has none)."""
     model_path = model_path or str(paths.model_path(model_kind))
     if not os.path.isfile(model_path):
         raise FileNotFoundError(f"surrogate artifact {model_path} not found "
@@ -157,6 +160,9 @@ def closed_loop_graph(scenario: Scenario, model_kind: str, *, model_path: str = 
         controller: ctrl,
         "plant": plant,
     }
+    for role, ring in dict(authority_keyrings or {}).items():
+        if role in ("plant", "estimator", "mpc") and role in values:
+            values[role]["authority_keyring_file"] = ring
     wanted = {"bridge": live, "recorder": record}
     nodes = tuple(node_spec(role, values[role], files.get(role))
                   for role in START_ORDER if role in values and wanted.get(role, True))

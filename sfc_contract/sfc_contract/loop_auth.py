@@ -29,11 +29,13 @@ that leaves open is in docs/authority.md's threat table.
 """
 from __future__ import annotations
 
+import array
 import hashlib
 import hmac
 import os
 import stat
 import struct
+import sys
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -47,7 +49,8 @@ FEED = "FeedCondition"
 APPLIED = "AppliedSetpoint"       # FlowSetpoint on /sfc/plant/applied_setpoint (the plant's report)
 NARX_STATE = "NarxState"
 MPC_DIAGNOSTICS = "MpcDiagnostics"
-KINDS = (OUTLET, FEED, APPLIED, NARX_STATE, MPC_DIAGNOSTICS)
+MODE_REQUEST = "ModeRequest"      # the operator's command_mode request (sfc operator mode)
+KINDS = (OUTLET, FEED, APPLIED, NARX_STATE, MPC_DIAGNOSTICS, MODE_REQUEST)
 
 #: default signer ids (the producing nodes' names)
 PLANT_ID = "sfc_plant"
@@ -66,9 +69,14 @@ FIELDS: Dict[str, Tuple[Tuple[str, ...], Tuple[str, ...], Tuple[str, ...], Tuple
                        "q_tm_m3s"), ("predicted_d90_m",),
                       ("success", "fallback", "iterations", "n_scenarios", "horizon"),
                       ("model_kind", "status", "fallback_reason"), ()),
+    MODE_REQUEST: ((), (), (), ("mode",), ()),
 }
+#: the oldest / most future-dated mode request the plant applies [s of wall clock]
+MODE_REQUEST_MAX_AGE_S = 30.0
+STALE_REQUEST = "stale_request"        # a mode request stamped too far from the plant's wall clock
 
 _HEAD = struct.Struct(">IqQ")          # step, stamp [ns], sequence
+_CONTEXTS = {kind: b"sfc/" + kind.encode("ascii") + b"/v1\x00" for kind in FIELDS}
 _U32 = struct.Struct(">I")
 
 # refusal categories
@@ -79,20 +87,24 @@ BAD_TAG = "bad_tag"                    # wrong key, or a signed field changed
 REPLAYED = "replayed_sequence"         # a sequence not above the last accepted of its signer and type
 DUPLICATE = "duplicate"                # an exact repeat of the last accepted sample (not an alarm)
 OVERSIZED = "oversized_field"          # signer id over its bound, a tag of the wrong length
-ALARM_CATEGORIES = (UNSIGNED, UNKNOWN_SIGNER, UNTRUSTED_SIGNER, BAD_TAG, REPLAYED, OVERSIZED)
+ALARM_CATEGORIES = (UNSIGNED, UNKNOWN_SIGNER, UNTRUSTED_SIGNER, BAD_TAG, REPLAYED, OVERSIZED, STALE_REQUEST)
 CATEGORIES = ALARM_CATEGORIES + (DUPLICATE,)
 
 
 def _field_value(msg, name):
-    v = msg[name] if isinstance(msg, Mapping) else getattr(msg, name)
-    return v
+    return msg[name] if isinstance(msg, Mapping) else getattr(msg, name)
+
+
+_BIG = sys.byteorder == "big"
 
 
 def _doubles(values) -> bytes:
-    import numpy as np
-
-    arr = np.asarray(values, dtype=">f8").reshape(-1)
-    return _U32.pack(arr.size) + arr.tobytes()
+    """Length-prefixed big-endian IEEE doubles (array.array byte swapping: microseconds, no numpy)."""
+    a = values if isinstance(values, array.array) and values.typecode == "d" else array.array("d", values)
+    if not _BIG:
+        a = array.array("d", a)
+        a.byteswap()
+    return _U32.pack(len(a)) + a.tobytes()
 
 
 def _string(s: str) -> bytes:
@@ -100,18 +112,23 @@ def _string(s: str) -> bytes:
     return _U32.pack(len(b)) + b
 
 
+#: per type: the struct of its fixed doubles and integers (one pack call)
+_FIXED = {kind: struct.Struct(f">I{len(f[0])}d{len(f[2])}q") for kind, f in FIELDS.items()}
+
+
 def canonical_bytes(kind: str, msg, step: int, stamp_ns: int, signer_id: str, sequence: int) -> bytes:
     """The bytes a tag covers for a message of ``kind`` (its fields read from ``msg``, a ROS message
     or a mapping): context, step (uint32), stamp (int64 ns), sequence (uint64), signer id, then the
-    fields of :data:`FIELDS` in order. ValueError / struct.error for values outside their types."""
+    fields of :data:`FIELDS` in order (the count of doubles, the doubles and integers, then arrays,
+    strings, string arrays). ValueError / struct.error / TypeError for values outside their types."""
     doubles, arrays, ints, strings, string_arrays = FIELDS[kind]
-    parts = [b"sfc/" + kind.encode("ascii") + b"/v1\x00", _HEAD.pack(int(step), int(stamp_ns), int(sequence)),
-             _string(signer_id), _doubles([float(_field_value(msg, n)) for n in doubles])]
-    parts += [_doubles(_field_value(msg, n)) for n in arrays]
-    parts.append(struct.pack(f">{len(ints)}q", *(int(_field_value(msg, n)) for n in ints)))
-    parts += [_string(_field_value(msg, n)) for n in strings]
+    get = (msg.__getitem__ if isinstance(msg, Mapping) else msg.__getattribute__)
+    parts = [_CONTEXTS[kind], _HEAD.pack(int(step), int(stamp_ns), int(sequence)), _string(signer_id),
+             _FIXED[kind].pack(len(doubles), *(float(get(n)) for n in doubles), *(int(get(n)) for n in ints))]
+    parts += [_doubles(get(n)) for n in arrays]
+    parts += [_string(get(n)) for n in strings]
     for n in string_arrays:
-        items = list(_field_value(msg, n))
+        items = list(get(n))
         parts.append(_U32.pack(len(items)))
         parts += [_string(s) for s in items]
     return b"".join(parts)
@@ -347,6 +364,14 @@ class InputVerifier:
             return REPLAYED, (f"{kind} sequence {int(sequence)} not above the last accepted {last[0]} of "
                               f"{signer_id!r} (a replay)")
         return None
+
+    def count(self, kind: str, category: str, text: str, signer_id: str = "") -> Refusal:
+        """Count a refusal the caller decided after :meth:`check` (e.g. a stale mode request)."""
+        r = Refusal(kind, category, text, signer_id)
+        self.refused[(kind, category)] += 1
+        self.window[(kind, category)] += 1
+        self.window_last[(kind, category)] = r
+        return r
 
     def accept(self, kind: str, signer_id: str, sequence: int, auth_tag) -> None:
         key = (signer_id, kind)

@@ -10,6 +10,8 @@ SETPOINT = "/sfc/setpoint"
 NARX_STATE = "/sfc/estimator/narx_state"
 MPC_DIAGNOSTICS = "/sfc/mpc/diagnostics"
 DIAGNOSTICS = "/diagnostics"
+MODE_REQUEST = "/sfc/operator/mode_request"
 
 #: every topic of the contract
-ALL = (CLOCK, OUTLET, PSD, FEED, APPLIED_SETPOINT, SETPOINT, NARX_STATE, MPC_DIAGNOSTICS, DIAGNOSTICS)
+ALL = (CLOCK, OUTLET, PSD, FEED, APPLIED_SETPOINT, SETPOINT, NARX_STATE, MPC_DIAGNOSTICS, DIAGNOSTICS,
+       MODE_REQUEST)

@@ -31,9 +31,9 @@ try:
     from rclpy.event_handler import PublisherEventCallbacks
     from rclpy.node import Node
 
+    from sfc_contract import loop_auth as la
     from sfc_estimator.gate import StateGate
     from sfc_estimator.narx import INPUT_NAMES, OUTPUT_NAMES, EstimatorConfig
-    from sfc_contract import loop_auth as la
     from sfc_interfaces.msg import FeedCondition, FlowSetpoint, NarxState, OutletMeasurement
     from sfc_ros import topics
     from sfc_ros.input_auth import NodeAuth

@@ -14,6 +14,8 @@ from sfc_contract.narx import SAMPLE_TIME_S
 from .surrogate.artifact import KINDS
 
 W_CRYST_SOURCES = ("state", "feed")
+#: longest force_failure reason [characters]
+MAX_FORCE_FAILURE_CHARS = 240
 
 
 @dataclass
@@ -26,8 +28,8 @@ class MpcNodeConfig:
                                 choices=W_CRYST_SOURCES)
     sample_time_s: float = param(SAMPLE_TIME_S, "the graph's sample time [s] (the scenario's): the artifact "
                                  "must have been trained at it", lo=1.0, hi=3600.0)
-    force_failure: str = param("", "fault injection, settable at run time: non-empty = every solve is treated "
-                               "as failed with this reason", read_only=False)
+    force_failure: str = param("", "fault injection, set at start (read-only at run time like every parameter): "
+                               "non-empty = every solve is treated as failed with this reason")
     authority_key_file: str = param(
         "", "the deployment's command authority key file (hex, mode 0600; docs/authority.md): every "
         "setpoint, fallbacks included, is signed with it under the node's name as controller_id. '' = "
@@ -42,6 +44,9 @@ class MpcNodeConfig:
 
     def __post_init__(self):
         problems = [p for p in (check_value(s, getattr(self, s.name)) for s in param_specs(type(self))) if p]
+        if len(self.force_failure) > MAX_FORCE_FAILURE_CHARS:      # it is copied into every fallback report
+            problems.append(f"force_failure of {len(self.force_failure)} characters (at most "
+                            f"{MAX_FORCE_FAILURE_CHARS})")
         if problems:
             raise ValueError("MpcNodeConfig: " + "; ".join(problems))
 

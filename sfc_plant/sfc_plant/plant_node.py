@@ -46,7 +46,6 @@ guard_imports()   # a SIGINT / SIGTERM during the (slow) imports: exit 0, no tra
 try:
     import numpy as np
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    from rcl_interfaces.msg import SetParametersResult
     from rclpy.clock import Clock, ClockType
     from rclpy.exceptions import InvalidHandle, ParameterException
     from rclpy.node import Node
@@ -56,7 +55,7 @@ try:
 
     from sfc_contract import loop_auth as la
     from sfc_contract.authority import KeyFileError
-    from sfc_interfaces.msg import FeedCondition, FlowSetpoint, OutletMeasurement, ParticleSizeDistribution
+    from sfc_interfaces.msg import FeedCondition, FlowSetpoint, ModeRequest, OutletMeasurement, ParticleSizeDistribution
     from sfc_plant import lockstep as ls
     from sfc_plant.config import PlantNodeConfig, build_runner, build_verifier
     from sfc_ros import setpoint_wire as wire
@@ -119,9 +118,15 @@ class PlantNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 100)
         # producer authentication (docs/authority.md): outlet, feed and applied setpoint signed with
         # the plant's own key; /clock has no signature, so any other /clock publisher is an alarm
+        # command_mode changes only through an operator-signed request (docs/authority.md)
+        operator = self.loop.operator_id
+        op_key = {operator: verifier.keys[operator]} if verifier is not None else {}
         self.auth = NodeAuth(self, self.config.authority_keyring_file, la.PLANT_ID,
+                             trusted={la.MODE_REQUEST: (topics.MODE_REQUEST, operator)} if op_key else {},
                              watch={topics.CLOCK: self.get_name()},
-                             report_period_s=self.config.authority_report_period_s)
+                             report_period_s=self.config.authority_report_period_s, extra_keys=op_key)
+        self.auth.subscribe(ModeRequest, topics.MODE_REQUEST, self._on_mode_request, topics.volatile(10))
+        self._sfc_internal_set = False
         self._unresolved = set()      # gids of /sfc/setpoint publishers whose names were not resolved yet
         self.sub_setpoint = self.create_subscription(FlowSetpoint, topics.SETPOINT, self._on_setpoint,
                                                      QOS_SETPOINT_SUB, raw=True)
@@ -129,7 +134,6 @@ class PlantNode(Node):
         self._startup_timer = self.create_timer(ls.STARTUP_TICK_S, self._on_startup_tick, clock=self._steady)
         self._report_timer = self.create_timer(self.config.authority_report_period_s, self._on_report_tick,
                                                clock=self._steady)
-        self.add_on_set_parameters_callback(self._on_params)
         self._timeout_timer = None
         self._step_timers = []
         self._linger_timer = None
@@ -175,19 +179,35 @@ class PlantNode(Node):
     def _on_report_tick(self):
         self.loop.on_report_tick(self._setpoint_publishers())
 
-    def _on_params(self, params):
-        for prm in params:
-            if prm.name == "command_mode" and prm.value != self.loop.command_mode:
-                if prm.value not in ("controller", "manual"):
-                    return SetParametersResult(successful=False,
-                                               reason=f"command_mode {str(prm.value)[:32]!r}: controller or manual")
-                # ROS 2 does not tell who set a parameter: say when, and who is on the graph
-                nodes = sorted(ns.rstrip("/") + "/" + n for n, ns in self.get_node_names_and_namespaces())
-                who = (f"set through the parameter service at {time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())} "
-                       f"by an unidentified client (ROS 2 does not say who); nodes on the graph: "
-                       f"{', '.join(nodes[:ls.MAX_LISTED])}")
-                self.loop.set_command_mode(prm.value, who)
-        return SetParametersResult(successful=True)
+    def _on_mode_request(self, msg):
+        """An operator's command_mode request: applied only when signed by authority_operator with a
+        new sequence and stamped within MODE_REQUEST_MAX_AGE_S of this wall clock (refusals counted in
+        the input authentication report, an alarm); the change is logged and reported at once, and the
+        command_mode parameter shows it."""
+        seq = int(msg.signer_sequence)
+        if self.loop.verifier is not None:
+            age_s = (time.time_ns() - (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)) * 1e-9
+            if abs(age_s) > la.MODE_REQUEST_MAX_AGE_S and self.auth.verifier is not None:
+                self.auth.verifier.count(la.MODE_REQUEST, la.STALE_REQUEST,
+                                         f"mode request stamped {age_s:.1f} s from this wall clock (at most "
+                                         f"{la.MODE_REQUEST_MAX_AGE_S:g} s)")
+                return
+            if self.auth.refuse(la.MODE_REQUEST, msg):
+                return
+            how = f"by an operator-signed request (signer {msg.signer_id!r}, sequence {seq})"
+        else:
+            how = "by an unsigned request (command authority OFF, development)"
+        mode = str(msg.mode)[:32]
+        if mode not in ("controller", "manual"):
+            self.get_logger().warn(f"mode request {how}: command_mode {mode!r} is not controller or manual")
+            return
+        stamp = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(msg.header.stamp.sec))
+        self.loop.set_command_mode(mode, f"{how}, signed at {stamp}")
+        self._sfc_internal_set = True
+        try:
+            self.set_parameters([Parameter("command_mode", Parameter.Type.STRING, mode)])
+        finally:
+            self._sfc_internal_set = False
 
     def _on_setpoint(self, raw: bytes):
         """The setpoint subscription (raw): this sample, then whatever else the reader holds, for at

@@ -41,11 +41,13 @@ def endpoints(node, topic: str):
 
 class NodeAuth:
     """See the module docstring. ``trusted``: message kind -> (topic, trusted signer id) of what the
-    node consumes; ``watch``: further topic -> the node that should be its only publisher."""
+    node consumes; ``watch``: further topic -> the node that should be its only publisher;
+    ``extra_keys``: verification keys given otherwise (the plant's operator key)."""
 
     def __init__(self, node, keyring_file: str, own_id: Optional[str],
                  trusted: Mapping[str, tuple] = (), watch: Mapping[str, str] = (),
-                 report_period_s: float = 1.0, sign: bool = True):
+                 report_period_s: float = 1.0, sign: bool = True,
+                 extra_keys: Optional[Mapping[str, bytes]] = None):
         self.node = node
         self.name = node.get_name()
         self.keyring_file = keyring_file
@@ -54,23 +56,25 @@ class NodeAuth:
         self.signer: Optional[la.LoopSigner] = None
         self.verifier: Optional[la.InputVerifier] = None
         log = node.get_logger()
+        ring = la.load_keyring(keyring_file) if keyring_file else {}
+        if keyring_file and sign and own_id:
+            self.signer = la.LoopSigner.from_keyring(ring, own_id, keyring_file)
+        ring.update(extra_keys or {})
+        if trusted and ring:
+            missing = sorted({sid for _, sid in trusted.values()} - set(ring))
+            if missing:
+                raise la.KeyFileError(f"key ring {keyring_file}: no key of {', '.join(map(repr, missing))}, "
+                                      "whose messages this node verifies")
+            self.verifier = la.InputVerifier(ring, {k: sid for k, (_, sid) in trusted.items()})
         if keyring_file:
-            ring = la.load_keyring(keyring_file)
-            if sign and own_id:
-                self.signer = la.LoopSigner.from_keyring(ring, own_id, keyring_file)
-            if trusted:
-                missing = sorted({sid for _, sid in trusted.values()} - set(ring))
-                if missing:
-                    raise la.KeyFileError(f"key ring {keyring_file}: no key of {', '.join(map(repr, missing))}, "
-                                          "whose messages this node verifies")
-                self.verifier = la.InputVerifier(ring, {k: sid for k, (_, sid) in trusted.items()})
             log.info(f"input authentication on: key ring {keyring_file}"
                      + (f", signing as {own_id!r}" if self.signer else "")
                      + (", verifying " + ", ".join(f"{k} of {sid!r}" for k, (_, sid) in trusted.items())
-                        if trusted else ""))
+                        if self.verifier else ""))
         else:
-            log.warn("authority_keyring_file is '': this node's messages go out unsigned and its inputs are "
-                     "used unverified (development; docs/authority.md)")
+            log.warn("authority_keyring_file is '': this node's messages go out unsigned"
+                     + ("" if self.verifier else " and its inputs are used unverified")
+                     + " (development; docs/authority.md)")
         self.watches: Dict[str, la.PublisherWatch] = {}
         for kind, (topic, sid) in trusted.items():
             self.watches[topic] = la.PublisherWatch(topic, sid)

@@ -111,3 +111,26 @@ def declare_config(node, cls, **extra):
             raise ValueError(f"parameter {reason}")
         values[spec.name] = value
     return from_parameters(cls, values, **extra)
+
+
+# ------------------------------------------------------------------------------------------------
+# every parameter read-only at run time (docs/authority.md)
+READ_ONLY_REASON = ("read-only at run time: every parameter of an sfc node is set when it starts "
+                    "(docs/authority.md); command_mode changes only through an operator-signed request "
+                    "(sfc operator mode MODE --key FILE)")
+
+
+def lock_parameters(node) -> None:
+    """Refuse every parameter set through the parameter services from now on (use_sim_time and the
+    descriptors declared writable included), with :data:`READ_ONLY_REASON` naming the parameters.
+    The node itself may still set one while its attribute ``_sfc_internal_set`` is True (the plant
+    showing a signed command_mode change). sfc_ros.run.run_node calls it once the node is built."""
+    from rcl_interfaces.msg import SetParametersResult
+
+    def refuse(params):
+        if getattr(node, "_sfc_internal_set", False):
+            return SetParametersResult(successful=True)
+        names = ", ".join(str(p.name)[:64] for p in list(params)[:8])
+        return SetParametersResult(successful=False, reason=f"{names}: {READ_ONLY_REASON}")
+
+    node.add_on_set_parameters_callback(refuse)

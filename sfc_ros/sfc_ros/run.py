@@ -37,6 +37,8 @@ from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedE
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.signals import SignalHandlerOptions
 
+from sfc_ros.params import lock_parameters
+
 from .startup import STOP_SIGNALS, ignore_stop_signals
 
 #: longest wall time a node's teardown waits for its subscribers to acknowledge what it published
@@ -150,6 +152,8 @@ def _run(node_factory, name_for_errors: str, args=None, executor=None, *, signal
             return 2
         try:
             node = node_factory()
+            if hasattr(node, "add_on_set_parameters_callback"):
+                lock_parameters(node)   # every parameter read-only at run time (docs/authority.md)
         except config_errors as exc:
             signals.phase = "teardown"
             if not signals.stop_requested:      # else: stopped while the node was being built

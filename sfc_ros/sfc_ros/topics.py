@@ -14,6 +14,7 @@ from sfc_contract.topics import (  # noqa: F401
     CLOCK,
     DIAGNOSTICS,
     FEED,
+    MODE_REQUEST,
     MPC_DIAGNOSTICS,
     NARX_STATE,
     OUTLET,
