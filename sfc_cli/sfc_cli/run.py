@@ -140,6 +140,28 @@ def no_record_summary(result: dict, scenario: Scenario) -> str:
             f"(--no-record), so no KPIs; logs in {result['logs']}")
 
 
+def bad_input(args) -> str | None:
+    """The problem of a command line that cannot give a run, found before any node starts (one line
+    naming it), or None: a ROS_DOMAIN_ID outside 0..232, a --model-path that is missing or not an
+    artifact of --model (random bytes made the MPC die and the run wait 120 s for it), an --out that
+    exists (a bag or any other file; with --no-record only a non-directory is in the way)."""
+    if not 0 <= int(args.domain_id) <= 232:
+        return f"--domain-id {args.domain_id}: a ROS_DOMAIN_ID is 0 to 232"
+    model_path = args.model_path or str(paths.model_path(args.model))
+    from sfc_mpc_node.surrogate.artifact import load_artifact
+
+    try:
+        art = load_artifact(model_path)
+    except ValueError as exc:
+        return f"--model-path: {exc}"
+    if art.kind != args.model:
+        return f"--model-path {model_path}: holds a {art.kind!r} artifact, --model is {args.model!r}"
+    if os.path.lexists(args.out) and (args.record or not os.path.isdir(args.out)):
+        what = "a directory" if os.path.isdir(args.out) else "a file"
+        return f"--out {args.out}: exists ({what}); choose another --out"
+    return None
+
+
 def default_out(prefix: str) -> str:
     return str(paths.runs_dir() / f"{prefix}_{time.strftime('%Y%m%d-%H%M%S')}")
 
@@ -164,6 +186,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sfc run: {exc}", file=sys.stderr)
         return 2
     args.out = args.out or default_out(f"{scenario.name}_{args.model}{'_open_loop' if args.open_loop else ''}")
+    problem = bad_input(args)
+    if problem is not None:          # before any node starts: one line, exit 2
+        print(f"sfc run: {problem}", file=sys.stderr)
+        return 2
     try:
         result = run_closed_loop(args)
         if not args.record:      # no bag: nothing to check or analyse

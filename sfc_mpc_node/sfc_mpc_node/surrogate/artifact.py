@@ -402,6 +402,14 @@ def load_artifact(path) -> SurrogateArtifact:
         raise ValueError(f"surrogate artifact {path}: file not found") from None
     except json.JSONDecodeError as e:
         raise ValueError(f"surrogate artifact {path}: not valid JSON ({e})") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"surrogate artifact {path}: not UTF-8 text (not an artifact JSON)") from None
+    except IsADirectoryError:
+        raise ValueError(f"surrogate artifact {path}: a directory, not an artifact JSON file") from None
+    except OSError as e:
+        raise ValueError(f"surrogate artifact {path}: cannot read it ({e.strerror or e})") from None
+    if not isinstance(d, dict):
+        raise ValueError(f"surrogate artifact {path}: not a JSON object")
     return artifact_from_dict(d, source=path)
 
 

@@ -46,52 +46,74 @@ class InputError(ValueError):
     pass
 
 
+#: the latest time a schedule or --duration may reach [s] (116 days: a bound, so that a typo such as
+#: 1e300 is one line instead of a simulation without end)
+MAX_TIME_S = 1e7
+
+
+def s_time(row, col) -> str:
+    return row[col["time_s"]].strip()[:40]
+
+
 def read_schedule(path: str):
     """Return (times, [PlantInputs]) from the CSV file; InputError with file:line on bad content."""
     try:
         fh = open(path, newline="", encoding="utf-8")
     except OSError as exc:
         raise InputError(f"{path}: cannot open ({exc.strerror})") from None
-    with fh:
-        reader = csv.reader(fh)
-        try:
-            header = next(reader)
-        except StopIteration:
-            raise InputError(f"{path}: empty file, expected header {','.join(INPUT_COLUMNS)}") from None
-        header = [h.strip() for h in header]
-        missing = [c for c in INPUT_COLUMNS if c not in header]
-        extra = [c for c in header if c not in INPUT_COLUMNS]
-        if missing or extra:
-            raise InputError(f"{path}:1: bad header; missing columns {missing}, unknown columns {extra}; "
-                             f"expected {','.join(INPUT_COLUMNS)}")
-        col = {c: header.index(c) for c in INPUT_COLUMNS}
-        times: List[float] = []
-        inputs: List[PlantInputs] = []
-        for lineno, row in enumerate(reader, start=2):
-            if not row or all(not x.strip() for x in row):
-                continue
-            if len(row) != len(header):
-                raise InputError(f"{path}:{lineno}: {len(row)} fields, expected {len(header)}")
-            vals = {}
-            for c in INPUT_COLUMNS:
-                s = row[col[c]].strip()
-                try:
-                    v = float(s)
-                except ValueError:
-                    raise InputError(f"{path}:{lineno}: column {c} = {s!r} is not a number") from None
-                if not math.isfinite(v):
-                    raise InputError(f"{path}:{lineno}: column {c} = {s!r} is not finite")
-                vals[c] = v
-            t = vals.pop("time_s")
-            if times and t <= times[-1]:
-                raise InputError(f"{path}:{lineno}: time_s = {t} does not increase (previous {times[-1]})")
-            if not times and t != 0.0:
-                raise InputError(f"{path}:{lineno}: the first row must be at time_s = 0, got {t}")
+    try:
+        with fh:
+            return _read_rows(csv.reader(fh), path)
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not UTF-8 text (expected a CSV schedule with header "
+                         f"{','.join(INPUT_COLUMNS)})") from None
+    except csv.Error as exc:
+        raise InputError(f"{path}: not a CSV schedule ({exc})") from None
+
+
+def _read_rows(reader, path: str):
+    """The header and rows of a schedule CSV (see read_schedule)."""
+    try:
+        header = next(reader)
+    except StopIteration:
+        raise InputError(f"{path}: empty file, expected header {','.join(INPUT_COLUMNS)}") from None
+    header = [h.strip() for h in header]
+    missing = [c for c in INPUT_COLUMNS if c not in header]
+    extra = [c for c in header if c not in INPUT_COLUMNS]
+    if missing or extra:
+        raise InputError(f"{path}:1: bad header; missing columns {missing}, unknown columns {extra}; "
+                         f"expected {','.join(INPUT_COLUMNS)}")
+    col = {c: header.index(c) for c in INPUT_COLUMNS}
+    times: List[float] = []
+    inputs: List[PlantInputs] = []
+    for lineno, row in enumerate(reader, start=2):
+        if not row or all(not x.strip() for x in row):
+            continue
+        if len(row) != len(header):
+            raise InputError(f"{path}:{lineno}: {len(row)} fields, expected {len(header)}")
+        vals = {}
+        for c in INPUT_COLUMNS:
+            s = row[col[c]].strip()
             try:
-                inputs.append(PlantInputs(**vals))
-            except ValueError as exc:
-                raise InputError(f"{path}:{lineno}: {exc}") from None
-            times.append(t)
+                v = float(s)
+            except ValueError:
+                raise InputError(f"{path}:{lineno}: column {c} = {s!r} is not a number") from None
+            if not math.isfinite(v):
+                raise InputError(f"{path}:{lineno}: column {c} = {s!r} is not finite")
+            vals[c] = v
+        t = vals.pop("time_s")
+        if t > MAX_TIME_S:
+            raise InputError(f"{path}:{lineno}: time_s = {s_time(row, col)} is beyond {MAX_TIME_S:g} s "
+                             "(the longest schedule simulated)")
+        if times and t <= times[-1]:
+            raise InputError(f"{path}:{lineno}: time_s = {t} does not increase (previous {times[-1]})")
+        if not times and t != 0.0:
+            raise InputError(f"{path}:{lineno}: the first row must be at time_s = 0, got {t}")
+        try:
+            inputs.append(PlantInputs(**vals))
+        except ValueError as exc:
+            raise InputError(f"{path}:{lineno}: {exc}") from None
+        times.append(t)
     if not times:
         raise InputError(f"{path}: no data rows")
     return times, inputs
@@ -138,6 +160,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         duration = args.duration if args.duration is not None else times[-1] + ts
         if not math.isfinite(duration) or duration <= 0:
             raise InputError(f"--duration {duration}: must be > 0")
+        if duration > MAX_TIME_S + ts:
+            raise InputError(f"--duration {duration:g}: beyond {MAX_TIME_S:g} s (the longest run simulated)")
         n_samples = int(math.floor(duration / ts + 1e-9))
         if n_samples < 1:
             raise InputError(f"--duration {duration}: shorter than one sample time ({ts} s)")
