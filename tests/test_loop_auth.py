@@ -200,3 +200,48 @@ def test_tags_survive_the_wire_for_every_signed_message_type(ros_available, keys
         back.step += 1
         assert v.check(kind, back, back.signer_id, back.signer_sequence,
                        back.signer_tag.tobytes()).category == la.BAD_TAG
+
+
+@pytest.mark.ros
+def test_the_raw_reader_gives_the_fields_rclpy_gives_and_the_same_verdict(ros_available, keys):
+    """sfc_ros.loop_wire reads the signed fields from the CDR bytes: for every type it verifies, the
+    same values as the deserialized message and the same verdict (a changed byte fails the tag)."""
+    import math
+
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from sfc_interfaces.msg import FeedCondition, FlowSetpoint, NarxState, OutletMeasurement
+    from sfc_ros import loop_wire
+
+    plant = la.LoopSigner(keys[la.PLANT_ID], la.PLANT_ID)
+    est = la.LoopSigner(keys[la.ESTIMATOR_ID], la.ESTIMATOR_ID)
+    om = OutletMeasurement(step=7, t_pm_k=300.5, d90_m=math.nan, particle_count=4)
+    om.header.stamp.sec, om.header.stamp.nanosec = 350, 12
+    om.header.frame_id = "sfc_outlet"
+    fm = FeedCondition(step=7, w_cryst=0.01, c_in_kgkg=0.2, t_pm_in_k=323.0, t_tm_in_k=324.0)
+    am = FlowSetpoint(step=6, q_pm_m3s=1e-7, q_air_m3s=2e-7, q_tm_m3s=3e-7, source="fallback", held=True,
+                      controller_id="sfc_mpc_node", sequence=99, auth_tag=list(range(32)))
+    sm = NarxState(step=7, lag=3, output_names=["a", "bé", ""], input_names=["q"], y_history=[1.0, -2.5, 3e-9],
+                   u_history=[1e-7], w_cryst=0.01, valid=False, reason="warm-up: 1 of 4")
+    for kind, msg, signer in ((la.OUTLET, om, plant), (la.FEED, fm, plant), (la.APPLIED, am, plant),
+                              (la.NARX_STATE, sm, est)):
+        signer.sign_msg(kind, msg)
+        msg.signer_tag = list(msg.signer_tag)
+        raw = serialize_message(msg)
+        f = loop_wire.parse(kind, raw)
+        back = deserialize_message(raw, type(msg))
+        assert f is not None, kind
+        assert la.canonical_bytes(kind, f, f["step"], f["stamp_ns"], f["signer_id"], f["signer_sequence"]) == \
+            la.canonical_bytes(kind, back, back.step, la.msg_stamp_ns(back), back.signer_id,
+                               back.signer_sequence), kind
+        assert f["signer_tag"] == back.signer_tag.tobytes()
+        v = la.InputVerifier(dict(keys), {kind: signer.signer_id})
+        assert v.check(kind, f, f["signer_id"], f["signer_sequence"], f["signer_tag"], step=f["step"],
+                       stamp_ns=f["stamp_ns"]) is None
+        bad = bytearray(raw)
+        bad[5] ^= 0x01                            # the stamp (its seconds)
+        g = loop_wire.parse(kind, bytes(bad))
+        assert g is None or v.check(kind, g, g["signer_id"], g["signer_sequence"], g["signer_tag"],
+                                    step=g["step"], stamp_ns=g["stamp_ns"]) is not None
+    assert loop_wire.parse(la.OUTLET, b"\x00\x07\x00\x00" + bytes(60)) is None       # not plain CDR
+    assert loop_wire.parse(la.OUTLET, serialize_message(om)[:30]) is None            # truncated

@@ -292,7 +292,7 @@ class LoopSigner:
         """Fill ``signer_id``, ``signer_sequence`` and ``signer_tag`` of a ROS message whose other
         fields are final. Returns the message."""
         sid, seq, t = self.sign(kind, msg)
-        msg.signer_id, msg.signer_sequence, msg.signer_tag = sid, seq, t
+        msg.signer_id, msg.signer_sequence, msg.signer_tag = sid, seq, list(t)
         return msg
 
 

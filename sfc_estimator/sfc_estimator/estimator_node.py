@@ -85,9 +85,11 @@ class EstimatorNode(Node):
             raise ValueError(f"applied_input_topic {self.p_input_topic}: with authority_keyring_file the inputs "
                              f"must be the plant's signed {TOPIC_APPLIED}")
         self.auth = NodeAuth(self, cfg.authority_keyring_file, la.ESTIMATOR_ID, trusted=inputs)
-        self.auth.subscribe(OutletMeasurement, TOPIC_OUTLET, self._on_outlet, QOS_OUTLET_SUB)
-        self.auth.subscribe(FlowSetpoint, self.p_input_topic, self._on_input, QOS_LATCHED_SUB)
-        self.auth.subscribe(FeedCondition, TOPIC_FEED, self._on_feed, QOS_LATCHED_SUB)
+        # (the subscriptions verify: the callbacks see only what the plant signed)
+        self.auth.subscribe(OutletMeasurement, TOPIC_OUTLET, self._on_outlet, QOS_OUTLET_SUB, kind=la.OUTLET)
+        self.auth.subscribe(FlowSetpoint, self.p_input_topic, self._on_input, QOS_LATCHED_SUB,
+                            kind=la.APPLIED if la.APPLIED in inputs else None)
+        self.auth.subscribe(FeedCondition, TOPIC_FEED, self._on_feed, QOS_LATCHED_SUB, kind=la.FEED)
         self._timer = self.create_timer(max(cfg.input_wait_timeout_s, 1e-3), self._on_wait_timeout,
                                         clock=self._steady)
         self._timer.cancel()
@@ -101,18 +103,12 @@ class EstimatorNode(Node):
 
     # ------------------------------------------------------------- callbacks
     def _on_feed(self, msg: FeedCondition):
-        if self.auth.refuse(la.FEED, msg):
-            return
         self._handle(self.gate.on_feed(from_time_msg(msg.header.stamp), msg.w_cryst))
 
     def _on_input(self, msg: FlowSetpoint):
-        if self.auth.refuse(la.APPLIED, msg):
-            return
         self._handle(self.gate.on_input(msg.step, msg.q_pm_m3s, msg.q_air_m3s, msg.q_tm_m3s))
 
     def _on_outlet(self, msg: OutletMeasurement):
-        if self.auth.refuse(la.OUTLET, msg):        # forged, replayed, unsigned: as if not arrived
-            return
         self.auth.stamp_s = from_time_msg(msg.header.stamp)
         y = (msg.t_pm_k, msg.t_tm_k, msg.c_pm_kgkg, msg.d10_m, msg.d50_m, msg.d90_m)
         self._handle(self.gate.on_outlet(msg.step, from_time_msg(msg.header.stamp), y, msg.particle_count))

@@ -50,8 +50,6 @@ except KeyboardInterrupt:  # pragma: no cover - timing dependent
 # must not evict the producer's from the reader's history (docs/authority.md)
 QOS_STATE = topics.volatile_keep_all()
 QOS_LATCHED = topics.latched_keep_all()
-#: states one callback takes from the reader (a flood of forged ones cannot keep it forever)
-DRAIN_MAX = 1000
 # publishers keep more: a recorder stalled by a flood on /sfc/setpoint can recover the backlog
 QOS_SETPOINT_PUB = topics.latched(topics.LATCHED_PUBLISH_DEPTH)
 QOS_DIAG_PUB = topics.volatile(topics.PUBLISH_DEPTH)
@@ -85,8 +83,11 @@ class MpcNode(Node):
         self.auth = NodeAuth(self, nc.authority_keyring_file, la.MPC_ID,
                              trusted={la.NARX_STATE: (TOPIC_STATE, nc.authority_estimator_id),
                                       la.FEED: (TOPIC_FEED, nc.authority_plant_id)})
-        self._state_sub = self.create_subscription(NarxState, TOPIC_STATE, self._on_state, QOS_STATE)
-        self.auth.subscribe(FeedCondition, TOPIC_FEED, self._on_feed, QOS_LATCHED)
+        # (the subscriptions verify: the callbacks see only what the estimator / the plant signed;
+        # the states queued at a wake-up come as one list)
+        self._state_sub = self.auth.subscribe(NarxState, TOPIC_STATE, self._on_states, QOS_STATE,
+                                              kind=la.NARX_STATE, batch=True)
+        self.auth.subscribe(FeedCondition, TOPIC_FEED, self._on_feed, QOS_LATCHED, kind=la.FEED)
         self.get_logger().info(
             f"mpc ready: {self.kind} model {self.node_cfg.artifact_path()}, {self.mpc.n_branches} "
             f"scenario(s), horizon {self.cfg.horizon}, {self.mpc.n_variables} variables, solver "
@@ -99,29 +100,16 @@ class MpcNode(Node):
 
     # ------------------------------------------------------------------------------------------
     def _on_feed(self, msg: FeedCondition):
-        if self.auth.refuse(la.FEED, msg):
-            return
         self.answerer.on_feed(msg.w_cryst)
 
     @staticmethod
     def _key(msg: NarxState):
         return (int(msg.step), msg.header.stamp.sec, msg.header.stamp.nanosec)
 
-    def _on_state(self, msg: NarxState):
+    def _on_states(self, queued):
         # after a stall (the node stopped, a long solve) several states may be queued, and
-        # answering a stale one costs the plant a miss: take what else is queued, answer the newest
-        # (only the verified ones: a forged / replayed state is never used, bounded by DRAIN_MAX)
-        queued = [] if self.auth.refuse(la.NARX_STATE, msg) else [msg]
-        handle = self._state_sub.handle
-        for _ in range(DRAIN_MAX):
-            with handle:
-                got = handle.take_message(NarxState, False)
-            if got is None:
-                break
-            if not self.auth.refuse(la.NARX_STATE, got[0]):
-                queued.append(got[0])
-        if not queued:
-            return
+        # answering a stale one costs the plant a miss: of the verified states of this wake-up
+        # (sfc_ros.input_auth: a forged / replayed one never gets here), answer the newest
         chosen, _skipped, line = self.answerer.pick([(int(m.step), self._key(m)) for m in queued])
         if line:
             self.get_logger().warn(line)

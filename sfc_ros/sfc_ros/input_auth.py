@@ -18,7 +18,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 
 from sfc_contract import loop_auth as la
-from sfc_ros import topics
+from sfc_ros import loop_wire, topics
 
 #: samples one subscription callback takes from its reader before the executor moves on
 DRAIN_MAX = 500
@@ -87,26 +87,58 @@ class NodeAuth:
         self.stamp_s = 0.0          # the node sets the sim time its reports carry
 
     # ------------------------------------------------------------------------------ use
-    def subscribe(self, msg_type, topic: str, callback, qos, **kwargs):
-        """A subscription whose callback, after its sample, takes what else the reader holds (up to
-        :data:`DRAIN_MAX`) and hands each to ``callback`` in order: a flood of forged samples costs one
-        executor wake-up (a few hundred microseconds in rclpy) per batch, not per sample, so the
-        producer's sample behind them is reached in time."""
+    def subscribe(self, msg_type, topic: str, callback, qos, kind: Optional[str] = None,
+                  batch: bool = False):
+        """A subscription that verifies before the node sees a sample (``kind``: its message type in
+        sfc_contract.loop_auth) and whose callback, after its sample, takes what else the reader
+        holds (up to :data:`DRAIN_MAX`): a flood of forged samples costs one executor wake-up (a few
+        hundred microseconds in rclpy) per batch, not per sample. With a key ring the samples are
+        taken raw and checked from their CDR bytes (sfc_ros.loop_wire: no message object for a
+        refused sample); only a verified one is deserialized and handed to ``callback`` (each in
+        order, or with ``batch`` the verified ones of a wake-up as one list). Without a key ring (or
+        ``kind``) every sample is handed on."""
         holder = []
+        verify = kind is not None and self.verifier is not None
 
-        def drained(msg):
-            callback(msg)
+        def checked(raw):
+            return self._checked(kind, msg_type, raw) if verify else raw
+
+        def drained(first):
+            out: list = []
+            emit = out.append if batch else callback
+            m = checked(first)
+            if m is not None:
+                emit(m)
             sub = holder[0]
             for _ in range(DRAIN_MAX):
                 with sub.handle:
-                    got = sub.handle.take_message(msg_type, False)
+                    got = sub.handle.take_message(msg_type, verify)
                 if got is None:
                     break
-                callback(got[0])
+                m = checked(got[0])
+                if m is not None:
+                    emit(m)
+            if batch and out:
+                callback(out)
 
-        sub = self.node.create_subscription(msg_type, topic, drained, qos, **kwargs)
+        sub = self.node.create_subscription(msg_type, topic, drained, qos, raw=verify)
         holder.append(sub)
         return sub
+
+    def _checked(self, kind: str, msg_type, raw: bytes):
+        """The message of a raw sample that verifies, else None (the refusal counted)."""
+        from rclpy.serialization import deserialize_message
+
+        f = loop_wire.parse(kind, raw)
+        if f is None:                       # not plain CDR: the ordinary way
+            msg = deserialize_message(raw, msg_type)
+            return None if self.refuse(kind, msg) else msg
+        v = self.verifier
+        if v.check(kind, f, f["signer_id"], f["signer_sequence"], f["signer_tag"], step=f["step"],
+                   stamp_ns=f["stamp_ns"]) is not None:
+            return None
+        v.accept(kind, f["signer_id"], f["signer_sequence"], f["signer_tag"])
+        return deserialize_message(raw, msg_type)
 
     def sign(self, kind: str, msg):
         """Sign ``msg`` (final otherwise) as this node; no-op without a key ring. Returns msg."""

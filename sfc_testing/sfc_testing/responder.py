@@ -61,14 +61,12 @@ class Responder(Node):
             else (la.NARX_STATE, NarxState, topics.NARX_STATE, la.ESTIMATOR_ID))
         self.auth = NodeAuth(self, self.declare_parameter("authority_keyring_file", "").value, None,
                              trusted={self.kind: (topic, producer)}, sign=False)
-        self.auth.subscribe(msg_type, topic, self._answer, topics.volatile_keep_all())
+        self.auth.subscribe(msg_type, topic, self._answer, topics.volatile_keep_all(), kind=self.kind)
         self.signer = setpoint_signer(self, self.declare_parameter("authority_key_file", "").value)
         self.pub = self.create_publisher(FlowSetpoint, topics.SETPOINT, QOS_SETPOINT)
         self.answered = 0
 
     def _answer(self, msg):
-        if self.auth.refuse(self.kind, msg):
-            return
         q = list(self.q)
         if 0 <= self.change_at <= msg.step:
             q = [c if math.isfinite(c) else v for c, v in zip(self.q_change, q)]
