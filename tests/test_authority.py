@@ -203,7 +203,9 @@ def test_wire_reader_equals_rclpy_deserialization(ros_available):
         assert got == wire.Oversized(field, n + 1, m.step), (field, n)
         assert f"{field} of {n + 1} bytes on the wire" in wire.oversized_reason(got)
     # truncated bytes, another encapsulation
-    raw = serialize_message(_message(rng))
-    for cut in (3, 10, 30, len(raw) - 1):
+    m = _message(rng)
+    raw = serialize_message(m)
+    tag_end = raw.index(bytes(m.auth_tag.tobytes())) + 32      # the plant's signer fields follow it
+    for cut in (3, 10, 30, tag_end - 1):
         assert isinstance(wire.parse_setpoint(raw[:cut]), (wire.Oversized, str)), cut
     assert wire.parse_setpoint(b"\x00\x07\x00\x00" + raw[4:]) is wire.NOT_PLAIN_CDR

@@ -121,10 +121,13 @@ def clean(tmp_path_factory, ros_available):
     assert [a[0] for a in applied] == list(range(n)), applied
     assert [o[0] for o in outlet] == list(range(n + 1))
     assert not any(a[5] for a in applied) and {a[4] for a in applied[_scenario().warmup_steps:]} == {"mpc"}
-    # a clean run raises no input alarm anywhere
+    # a clean run raises no input alarm anywhere (sfc run would exit 0)
     for node in ("sfc_estimator", "sfc_mpc_node", "sfc_plant"):
         reps = input_auth_reports(bag, node)
         assert reps and all(level == 0 for level, _, _ in reps), (node, reps[:3])
+    from sfc_cli.alarms import alarms_in_bag
+
+    assert not alarms_in_bag(bag).any, alarms_in_bag(bag).lines()
     return applied, outlet
 
 
@@ -163,9 +166,35 @@ def test_an_attacked_input_changes_nothing_applied_and_the_alarm_names_the_rogue
     rogue_name = "sfc_plant" if "as_plant" in attack else "/sfc_rogue"
     assert any(rogue_name in msg for msg, _ in alarms), alarms[:3]
     assert "_NODE_NAME_UNKNOWN_" not in json.dumps(reps)
+    # what sfc run reads from the bag: the alarm, naming the rogue, so it exits EXIT_ALARM (4)
+    from sfc_cli.alarms import EXIT_ALARM, alarms_in_bag
+
+    summary = alarms_in_bag(bag)
+    assert summary.any and EXIT_ALARM == 4
+    assert any(rogue_name in line for line in summary.lines()), summary.lines()
     if attack == "fake_clock":
         assert any("not 'sfc_plant' on /clock: /sfc_rogue" in msg for msg, _ in alarms)
     elif "replayed" in attack:
         assert any("replayed_sequence" in kv["refused_by_reason"] for _, kv in alarms)
     elif attack != "outlet_future_as_plant":
         assert any("bad_tag" in kv["refused_by_reason"] for _, kv in alarms)
+
+
+def test_sfc_run_with_a_rogue_on_the_outlet_exits_4_naming_it(tmp_path, ros_domain):
+    """`sfc run` itself (its own key rings, recorder, KPIs) with a rogue forging outlet samples on its
+    domain: the run completes, the alarm lines name the rogue, exit code 4 (docs/authority.md)."""
+    import os
+    import subprocess
+
+    sfc = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "bin", "sfc")
+    with Graph(ros_domain, str(tmp_path / "rogue_logs")) as graph:
+        rogue = graph.start("rogue", "sfc_testing", "rogue_publisher", args=[
+            "--topic", "outlet", "--kind", "scaled", "--scale", "0.3", "--step-offset", "1", "--rate-hz", "200",
+            "--duration-s", "600", "--wait-timeout-s", "300"])
+        p = subprocess.run([sfc, "run", "--model", "nn", "--steps", "3", "--domain-id", str(ros_domain),
+                            "--out", str(tmp_path / "bag"), "--quiet"], capture_output=True, text=True, timeout=600)
+        rogue.stop(signal.SIGINT, timeout_s=10)
+    assert p.returncode == 4, (p.returncode, p.stderr[-3000:])
+    alarms = [ln for ln in p.stderr.splitlines() if "authority ALARM from sfc_estimator: input authentication" in ln]
+    assert alarms and "/sfc_rogue" in alarms[0], p.stderr[-3000:]
+    assert "Traceback" not in p.stderr

@@ -48,7 +48,8 @@ def test_messages_carry_units_in_their_field_names(ros_available):
     unitless_ok = {"header", "step", "lag", "source", "valid", "reason", "particle_count", "w_cryst",
                    "output_names", "input_names", "y_history", "u_history", "counts", "model_kind",
                    "success", "fallback", "status", "fallback_reason", "iterations", "cost", "stage_cost",
-                   "n_scenarios", "horizon", "held", "controller_id", "sequence", "auth_tag"}
+                   "n_scenarios", "horizon", "held", "controller_id", "sequence", "auth_tag",
+                   "signer_id", "signer_sequence", "signer_tag", "mode"}
     suffixes = ("_k", "_m", "_m3s", "_kgkg", "_s")
     for type_name in MESSAGE_TYPES:
         for field in getattr(m, type_name).get_fields_and_field_types():

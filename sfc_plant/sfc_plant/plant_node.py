@@ -55,6 +55,7 @@ try:
 
     from sfc_contract import loop_auth as la
     from sfc_contract.authority import KeyFileError
+    from sfc_contract.topics import MODE_REQUEST
     from sfc_interfaces.msg import FeedCondition, FlowSetpoint, ModeRequest, OutletMeasurement, ParticleSizeDistribution
     from sfc_plant import lockstep as ls
     from sfc_plant.config import PlantNodeConfig, build_runner, build_verifier
@@ -122,10 +123,10 @@ class PlantNode(Node):
         operator = self.loop.operator_id
         op_key = {operator: verifier.keys[operator]} if verifier is not None else {}
         self.auth = NodeAuth(self, self.config.authority_keyring_file, la.PLANT_ID,
-                             trusted={la.MODE_REQUEST: (topics.MODE_REQUEST, operator)} if op_key else {},
+                             trusted={la.MODE_REQUEST: (MODE_REQUEST, operator)} if op_key else {},
                              watch={topics.CLOCK: self.get_name()},
                              report_period_s=self.config.authority_report_period_s, extra_keys=op_key)
-        self.auth.subscribe(ModeRequest, topics.MODE_REQUEST, self._on_mode_request, topics.volatile(10))
+        self.auth.subscribe(ModeRequest, MODE_REQUEST, self._on_mode_request, topics.volatile(10))
         self._sfc_internal_set = False
         self._unresolved = set()      # gids of /sfc/setpoint publishers whose names were not resolved yet
         self.sub_setpoint = self.create_subscription(FlowSetpoint, topics.SETPOINT, self._on_setpoint,

@@ -14,7 +14,6 @@ from sfc_contract.topics import (  # noqa: F401
     CLOCK,
     DIAGNOSTICS,
     FEED,
-    MODE_REQUEST,
     MPC_DIAGNOSTICS,
     NARX_STATE,
     OUTLET,
