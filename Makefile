@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 PYTEST := $(ENV) python -m pytest
 
-.PHONY: setup build demo case-study-2 lint test test-all bench bench-quick clean
+.PHONY: setup build ros2cli demo case-study-2 lint test test-all bench bench-quick clean
 
 setup:            ## venv + pinned deps + ROS wheel fixes + colcon build (idempotent)
 	bash scripts/setup.sh
@@ -17,13 +17,16 @@ demo: setup       ## the main job: the paper's case study 1 in closed loop throu
 case-study-2: setup  ## the paper's case study 2 (training-set size) on Dask, ~10 min here
 	$(ENV) bin/sfc sweep --case-study 2
 
+ros2cli: setup    ## the real ROS 2 command line / launch for the tests, into .ros2cli/ (where its sources are; else nothing)
+	bash scripts/ros2cli.sh
+
 lint: setup       ## ruff over the whole repository (ruff.toml)
 	$(ENV) ruff check .
 
-test: setup lint  ## lint, then the default test suite (fast; < 15 min on 2 cores)
+test: setup lint ros2cli  ## lint, then the default test suite (fast; < 15 min on 2 cores)
 	$(PYTEST) -q
 
-test-all: setup   ## every test, the slow ones included
+test-all: setup ros2cli  ## every test, the slow ones included
 	$(PYTEST) -q -m "slow or not slow"
 
 bench: setup      ## every benchmark, one 'name: value unit' line per figure
@@ -33,4 +36,4 @@ bench-quick: setup
 	$(ENV) bin/sfc bench --quick
 
 clean:
-	rm -rf ros_ws/build ros_ws/install ros_ws/log .venv/.sfc-stamps
+	rm -rf ros_ws/build ros_ws/install ros_ws/log .venv/.sfc-stamps .ros2cli

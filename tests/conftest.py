@@ -42,3 +42,41 @@ def ros_available() -> bool:
     except ImportError as exc:  # pragma: no cover - environment problem, fail loudly
         pytest.fail(f"ROS 2 environment not available ({exc}); run the tests through 'make test'")
     return True
+
+
+def _ros2_cli_env():
+    """(changed environment variables, None) for the real ROS 2 command line, or (None, why not)."""
+    import shutil
+    import subprocess
+
+    env_sh = os.path.join(ROOT, ".ros2cli", "env.sh")
+    if os.path.isfile(env_sh):
+        out = subprocess.run(["bash", "-c", 'source "$0" && env -0', env_sh], capture_output=True,
+                             check=True, stdin=subprocess.DEVNULL)
+        env = dict(kv.split("=", 1) for kv in out.stdout.decode().split("\0") if "=" in kv)
+        where = f"{env_sh} (sourced)"
+    else:
+        env = dict(os.environ)
+        where = "this environment"
+    if shutil.which("ros2", path=env.get("PATH", "")) is None:
+        return None, (f"no `ros2` in {where}: the real ROS 2 command line is neither built into "
+                      ".ros2cli/ (make test builds it where its sources are available) nor on PATH "
+                      "(source a ROS 2 Jazzy install)")
+    probe = subprocess.run([sys.executable, "-c", "import launch_ros, ros2cli, ros2launch"], env=env,
+                           capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    if probe.returncode != 0:
+        last = (probe.stderr.strip().splitlines() or ["?"])[-1]
+        return None, f"`ros2` found in {where} but launch_ros / ros2cli are not importable: {last}"
+    return {k: v for k, v in env.items() if os.environ.get(k) != v and k not in ("_", "SHLVL", "PWD")}, None
+
+
+@pytest.fixture(scope="session")
+def ros2_cli() -> dict:
+    """The environment variables (on top of this one) under which the real ROS 2 command line
+    runs: ``ros2 launch / run / topic / node / param / interface``, launch_ros. From .ros2cli/env.sh
+    when it is there (``make test`` builds it), else a ROS 2 install already on PATH. Skips, with
+    the reason, where neither is (a plain clone without a ROS 2 install)."""
+    env, why = _ros2_cli_env()
+    if env is None:
+        pytest.skip(why)
+    return env

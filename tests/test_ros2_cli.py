@@ -1,0 +1,591 @@
+"""The graph under the real ROS 2 Jazzy command line and launch system, as a user on a ROS 2 install
+drives it: ``ros2 launch sfc_bringup sfc_closed_loop.launch.py`` (to its end, and Ctrl-C of it),
+``ros2 run`` of every installed executable, ``ros2 topic echo / hz``, ``ros2 node list / info``,
+``ros2 param list / get / set`` and ``ros2 interface show``.
+
+Needs ``ros2`` and launch_ros: .ros2cli/ (``make test`` builds it where its sources are available)
+or a ROS 2 install on PATH; the ``ros2_cli`` fixture skips with the reason elsewhere. Every test has
+its own ROS_DOMAIN_ID with discovery on this host; every ``ros2`` verb that can runs with
+``--no-daemon`` (no ros2 daemon is left behind; the module stops one if a verb started it).
+Waits are budgets for a loaded machine, never assertions on time.
+"""
+from __future__ import annotations
+
+import concurrent.futures as cf
+import os
+import re
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from conftest import INSTALL, ROOT
+from support.nodes import scenario_file
+
+from sfc_contract import topics
+from sfc_ros.launcher import allocate_domain, release_domain, ros_env
+
+LAUNCH = ["ros2", "launch", "sfc_bringup", "sfc_closed_loop.launch.py"]
+#: the node names of the closed loop, by the executable launch_ros names its process after
+GRAPH = {"recorder_node": "/sfc_recorder", "estimator_node": "/sfc_estimator",
+         "mpc_node": "/sfc_mpc_node", "plant_node": "/sfc_plant"}
+STEPS = 10              # control steps of the default-suite launch (the slow test runs all 150)
+SWITCH_AFTER = 5        # ... with the feed's w_cryst step after 5 of them
+#: every verb that looks at the graph: its own node (no ros2 daemon), discovering for 2 s first (a
+#: verb that did not discover its node in that time is retried: ``Live.ros2``)
+NO_DAEMON = ("--no-daemon", "--spin-time", "2")
+#: what a verb says when its node was not discovered within the spin time
+UNDISCOVERED = ("Node not found", "Unable to find node", "does not appear to be published yet")
+OUTLET_TYPE = "sfc_interfaces/msg/OutletMeasurement"
+
+
+def _env(cli: dict, domain: int) -> dict:
+    env = ros_env(domain)
+    env.update(cli)
+    return env
+
+
+def ros2(cli: dict, domain: int, *args, timeout: float = 180.0) -> subprocess.CompletedProcess:
+    return subprocess.run(["ros2", *map(str, args)], env=_env(cli, domain), capture_output=True,
+                          text=True, timeout=timeout, stdin=subprocess.DEVNULL)
+
+
+def _stop_daemon(cli: dict, domain: int) -> None:
+    """Stop the ros2 daemon of ``domain`` if a verb started one (the daemon's own stop verb)."""
+    ros2(cli, domain, "daemon", "stop", timeout=60)
+
+
+class Launch:
+    """``ros2 launch sfc_bringup sfc_closed_loop.launch.py name:=value ...`` in its own process
+    group (as from a terminal), output to ``log``."""
+
+    def __init__(self, cli: dict, domain: int, log: Path, **arguments):
+        self.log = Path(log)
+        cmd = [*LAUNCH, *[f"{k}:={v}" for k, v in arguments.items()]]
+        with open(self.log, "w") as fh:
+            self.popen = subprocess.Popen(cmd, env=_env(cli, domain), stdout=fh, stderr=subprocess.STDOUT,
+                                          stdin=subprocess.DEVNULL, start_new_session=True)
+
+    def output(self) -> str:
+        return self.log.read_text(errors="replace")
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def wait_for(self, *words: str, budget_s: float) -> bool:
+        """Until the output holds every one of ``words`` (True) or the launch ended / the budget
+        is spent (False)."""
+        end = time.monotonic() + budget_s
+        while time.monotonic() < end and self.alive():
+            text = self.output()
+            if all(w in text for w in words):
+                return True
+            time.sleep(0.5)
+        return all(w in self.output() for w in words)
+
+    def wait(self, budget_s: float) -> int:
+        try:
+            return self.popen.wait(timeout=budget_s)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            pytest.fail(f"ros2 launch still running after {budget_s} s:\n{self.output()[-4000:]}")
+
+    def interrupt(self, times: int = 1) -> None:
+        """Ctrl-C in the terminal: SIGINT to the whole process group (launch and every node)."""
+        for i in range(times):
+            if i:
+                time.sleep(0.3)
+            try:
+                os.killpg(self.popen.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+
+    def kill(self) -> None:
+        try:
+            os.killpg(self.popen.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        self.popen.wait()
+
+    def node_exit_codes(self) -> dict:
+        """Exit code of each node process, as launch reports it ({executable: code})."""
+        text = self.output()
+        codes = {m.group(1): 0 for m in re.finditer(
+            r"\[INFO\] \[([a-z_]+)-\d+\]: process has finished cleanly", text)}
+        codes.update({m.group(1): int(m.group(2)) for m in re.finditer(
+            r"\[ERROR\] \[([a-z_]+)-\d+\]: process has died \[pid \d+, exit code (-?\d+)", text)})
+        return codes
+
+
+def _assert_clean_end(launch: Launch, rc: int, nodes=GRAPH) -> None:
+    out = launch.output()
+    assert rc == 0, f"ros2 launch exit code {rc}:\n{out[-4000:]}"
+    assert "Traceback" not in out, out[-6000:]
+    codes = launch.node_exit_codes()      # the nodes, and the launch file's subscriber wait
+    assert {exe: codes.get(exe) for exe in nodes} == {exe: 0 for exe in nodes}, (codes, out[-4000:])
+    assert set(codes.values()) == {0}, (codes, out[-4000:])
+
+
+def _series(bag) -> dict:
+    """The applied setpoints and the outlet series of a bag (sfc_bags.reader)."""
+    from sfc_bags.reader import open_bag
+
+    reader = open_bag(bag)
+    applied = [m for _, m in reader.decoded([topics.APPLIED_SETPOINT])]
+    outlet = [m for _, m in reader.decoded([topics.OUTLET])]
+    return {
+        "applied_step": np.array([m.step for m in applied], dtype=np.int64),
+        "applied_q_m3s": np.array([(m.q_pm_m3s, m.q_air_m3s, m.q_tm_m3s) for m in applied], dtype=float),
+        "applied_source": [m.source for m in applied],
+        "applied_held": [bool(m.held) for m in applied],
+        "outlet_step": np.array([m.step for m in outlet], dtype=np.int64),
+        "outlet_stamp_ns": np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in outlet]),
+        "outlet_y": np.array([(m.t_pm_k, m.t_tm_k, m.c_pm_kgkg, m.d10_m, m.d50_m, m.d90_m) for m in outlet],
+                             dtype=float),
+        "particle_count": np.array([m.particle_count for m in outlet], dtype=np.int64),
+    }
+
+
+# --- ros2 launch: the closed loop to its end, bit for bit as sfc run ---------------------------
+
+@pytest.mark.parametrize("steps", [pytest.param(STEPS, id="10_steps"),
+                                   pytest.param(None, id="case_study_1", marks=pytest.mark.slow)])
+def test_ros2_launch_runs_the_closed_loop_bit_for_bit_as_sfc_run(ros2_cli, ros_domain, tmp_path, steps):
+    """ros2 launch with a scenario, seed and step count ends when the plant has run its last step
+    (every node exit 0, no traceback) and its bag holds the same applied setpoints and outlet
+    series, bit for bit, as ``sfc run`` with the same scenario, seed and steps; so do the KPIs
+    (solve times aside: wall-clock)."""
+    from sfc_cli.kpi import kpis_from_bag
+
+    if steps is None:           # the paper's case study 1 as shipped: 150 steps, its seed
+        scenario, launch_args, run_args = "case_study_1", {}, []
+    else:
+        scenario = scenario_file(tmp_path, SWITCH_AFTER)
+        launch_args, run_args = {"seed": 3, "max_steps": steps}, ["--seed", "3", "--steps", str(steps)]
+    launch = Launch(ros2_cli, ros_domain, tmp_path / "launch.log", scenario=scenario, model_kind="cqr",
+                    output_dir=tmp_path / "launch_bag", **launch_args)
+    _assert_clean_end(launch, launch.wait(budget_s=1800), GRAPH)
+
+    p = subprocess.run([f"{ROOT}/bin/sfc", "run", "--scenario", scenario, "--model", "cqr", *run_args,
+                        "--out", tmp_path / "run_bag", "--domain-id", str(ros_domain), "--quiet"],
+                       env=ros_env(ros_domain), capture_output=True, text=True, timeout=1800,
+                       stdin=subprocess.DEVNULL)
+    assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
+
+    got, want = _series(tmp_path / "launch_bag"), _series(tmp_path / "run_bag")
+    from sfc_contract.scenario import load_scenario
+
+    sc = load_scenario(scenario).with_overrides(control_steps=steps)
+    assert len(want["outlet_step"]) == sc.max_steps + 1, want["outlet_step"]
+    assert sorted(set(want["applied_source"])) == ["fallback", "mpc"], want["applied_source"]
+    for key in want:
+        a, b = got[key], want[key]
+        if isinstance(b, np.ndarray):
+            assert a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes(), key
+        else:
+            assert a == b, key
+    mine, theirs = kpis_from_bag(str(tmp_path / "launch_bag")), kpis_from_bag(str(tmp_path / "run_bag"))
+    assert set(mine) == set(theirs)
+    same = set(mine) - {"solve_time_mean_s", "solve_time_max_s", "figures"}   # wall-clock, paths
+    assert {k: mine[k] for k in same} == {k: theirs[k] for k in same}
+
+
+# --- launch_ros' parameter files: what the nodes' pre-check reads (tests/test_params_files.py) ---
+
+CAPTURE = """#!/bin/sh
+# a launch prefix: keeps a copy of the node's --params-file files, runs nothing
+exe=probe; case "$1" in --*) ;; *) exe="$(basename "$1")"; shift;; esac; n=0; prev=""
+for a in "$@"; do
+  if [ "$prev" = "--params-file" ]; then n=$((n+1)); cp "$a" "$CAPTURE_DIR/$exe.$n.yaml"; fi
+  prev="$a"
+done
+"""
+ALL_TYPES_LAUNCH = """
+from launch import LaunchDescription
+from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
+
+
+def generate_launch_description():
+    return LaunchDescription([Node(
+        executable="{capture}", name="sfc_probe",
+        parameters=[{{"a_float": 1.5, "an_int": 3, "a_bool": True, "a_str": "text", "a_num_str": "1.0",
+                     "a_unicode": "\\u00e9\\u00c5", "a_bytes": b"\\x00\\x01\\x02",
+                     "floats": [1.0, 2.5], "ints": [1, 2], "mixed": [1, 2.5], "bools": [True, False],
+                     "strs": ["a", "b"], "nested": {{"x": 1, "y": [0.5]}},
+                     "typed": ParameterValue("5", value_type=str), "yes_str": "yes",
+                     "empty_str": "", "subst_list": "[1, 2]"}}])])
+"""
+
+
+def test_launch_ros_writes_the_parameter_files_the_unit_tests_read(ros2_cli, ros_domain, tmp_path):
+    """The real launch_ros, through the launch file (``--launch-prefix`` keeps the files it hands
+    each node) and a launch file with one value of every type, writes exactly the files in
+    tests/data/ that tests/test_params_files.py reads (the authority key's temporary path aside)."""
+    capture = tmp_path / "capture.sh"
+    capture.write_text(CAPTURE)
+    capture.chmod(0o755)
+    out = tmp_path / "files"
+    out.mkdir()
+    env = {**ros2_cli, "CAPTURE_DIR": str(out)}
+    p = ros2(env, ros_domain, "launch", "sfc_bringup", "sfc_closed_loop.launch.py", "--launch-prefix", capture,
+             timeout=300)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    key_line = re.compile(r"(authority_key_file: ).*")
+    got = key_line.sub(r"\1K", (out / "plant_node.2.yaml").read_text())
+    want = key_line.sub(r"\1K", Path(f"{ROOT}/tests/data/launch_ros_params_plant.yaml").read_text())
+    assert got == want
+    for exe in GRAPH:        # the node's file from sfc_bringup/config, then launch_ros' own
+        assert (out / f"{exe}.1.yaml").read_text() == Path(f"{INSTALL}/share/sfc_bringup/config/"
+                                                           f"{exe.split('_')[0]}.yaml").read_text()
+        from sfc_ros.run import params_file_problem
+        assert params_file_problem(["x", "--ros-args", "--params-file", out / f"{exe}.1.yaml",
+                                    "--params-file", out / f"{exe}.2.yaml"]) is None
+
+    launch_file = tmp_path / "all_types.launch.py"
+    launch_file.write_text(ALL_TYPES_LAUNCH.format(capture=capture))
+    p = ros2(env, ros_domain, "launch", launch_file, timeout=300)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert (out / "probe.1.yaml").read_text() == \
+        Path(f"{ROOT}/tests/data/launch_ros_params_all_types.yaml").read_text()
+
+
+# --- ros2 run of every installed executable ----------------------------------------------------
+
+def _installed_executables() -> list:
+    lib = Path(INSTALL) / "lib"
+    return sorted((d.name, f.name) for d in lib.iterdir() if d.is_dir() and d.name.startswith("sfc_")
+                  for f in d.iterdir() if os.access(f, os.X_OK) and f.is_file())
+
+
+def _ros_args(params: dict) -> list:
+    from sfc_ros.launcher import ros_args
+
+    return ros_args(params) if params else []
+
+
+def test_ros2_run_of_every_installed_executable(ros2_cli, tmp_path):
+    """``ros2 run <package> <executable>`` of everything under <install>/lib/sfc_*/: each node
+    comes onto the graph (``ros2 node list``) and stops with its exit code on Ctrl-C of its process
+    group, without a traceback; the one-shot tool (make_reference) runs to its end. All at once,
+    each on its own domain."""
+    from test_workspace_install import ARGS, NODE_NAMES, PARAMS, SIGINT_CODE
+
+    names = {**NODE_NAMES, "bridge_node": "sfc_foxglove"}
+    params = {**PARAMS, "bridge_node": lambda tmp: {"port": 0}}
+    one_shot = {"make_reference": lambda tmp, domain: ["--out", f"{tmp}/reference", "--steps", "3",
+                                                       "--domain", str(domain)]}
+    exes = _installed_executables()
+    unknown = [e for _, e in exes if e not in names and e not in one_shot]
+    assert not unknown, f"new executables {unknown}: give them their node name here"
+    procs = {}
+    domains = []
+    try:
+        for pkg, exe in exes:
+            domain = allocate_domain()
+            domains.append(domain)
+            tmp = tmp_path / exe
+            tmp.mkdir()
+            if exe in one_shot:
+                argv = one_shot[exe](tmp, domain)
+            else:
+                argv = [*ARGS.get(exe, ()), *_ros_args(params.get(exe, lambda t: {})(str(tmp)))]
+            log = open(tmp / "out.log", "w")
+            procs[exe] = (domain, log, subprocess.Popen(
+                ["ros2", "run", pkg, exe, *argv], env=_env(ros2_cli, domain), stdout=log,
+                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True))
+
+        def _seen(exe):
+            domain, _, popen = procs[exe]
+            end = time.monotonic() + 300
+            while time.monotonic() < end and popen.poll() is None:
+                p = ros2(ros2_cli, domain, "node", "list", *NO_DAEMON)
+                if f"/{names[exe]}" in p.stdout.split():
+                    return True
+            return False
+
+        with cf.ThreadPoolExecutor(max_workers=4) as pool:
+            futures = {exe: pool.submit(_seen, exe) for exe in procs if exe not in one_shot}
+            seen = {exe: f.result() for exe, f in futures.items()}
+        for exe, (domain, log, popen) in procs.items():
+            if exe in one_shot:
+                rc = popen.wait(timeout=300)
+            else:
+                assert seen[exe] and popen.poll() is None, (exe, (tmp_path / exe / "out.log").read_text()[-3000:])
+                os.killpg(popen.pid, signal.SIGINT)
+                rc = popen.wait(timeout=60)
+            out = (tmp_path / exe / "out.log").read_text(errors="replace")
+            assert rc == SIGINT_CODE.get(exe, 0), (exe, rc, out[-3000:])
+            assert "Traceback" not in out, (exe, out[-3000:])
+        assert (tmp_path / "make_reference" / "reference" / "metadata.yaml").is_file()
+    finally:
+        for exe, (domain, log, popen) in procs.items():
+            if popen.poll() is None:
+                os.killpg(popen.pid, signal.SIGKILL)
+                popen.wait()
+            log.close()
+        for domain in domains:
+            release_domain(domain)
+
+
+# --- ros2 interface show -----------------------------------------------------------------------
+
+def _msg_files() -> dict:
+    return {p.stem: p for p in sorted(Path(f"{ROOT}/sfc_interfaces/msg").glob("*.msg"))}
+
+
+def test_ros2_interface_show_of_every_sfc_message(ros2_cli, ros_domain):
+    """``ros2 interface package sfc_interfaces`` lists every message of sfc_interfaces/msg/, and
+    ``ros2 interface show`` of each gives every field and constant of its .msg file."""
+    p = ros2(ros2_cli, ros_domain, "interface", "package", "sfc_interfaces")
+    assert p.returncode == 0, p.stderr
+    assert sorted(p.stdout.split()) == sorted(f"sfc_interfaces/msg/{m}" for m in _msg_files())
+    with cf.ThreadPoolExecutor(max_workers=4) as pool:
+        shown = dict(zip(_msg_files(), pool.map(
+            lambda m: ros2(ros2_cli, ros_domain, "interface", "show", f"sfc_interfaces/msg/{m}"), _msg_files())))
+    for msg, path in _msg_files().items():
+        p = shown[msg]
+        assert p.returncode == 0, (msg, p.stderr)
+        lines = {" ".join(ln.split("#")[0].split()) for ln in p.stdout.splitlines()}
+        for ln in path.read_text().splitlines():
+            field = " ".join(ln.split("#")[0].split())
+            if field:
+                assert field in lines, (msg, field, p.stdout)
+
+
+# --- the running closed loop under ros2 topic / node / param; then Ctrl-C ----------------------
+
+LIVE_SEED = 7
+LIVE_STEPS = 100_000    # far more than the module needs: the loop runs until the Ctrl-C test
+
+
+class Live:
+    def __init__(self, cli, domain, tmp, launch):
+        self.cli, self.domain, self.tmp, self.launch = cli, domain, tmp, launch
+        self.bag = tmp / "bag"
+
+    def ros2(self, *args, timeout: float = 180.0, attempts: int = 10):
+        """``ros2 *args``, again while it says it did not discover the node (a loaded machine)."""
+        for _ in range(attempts):
+            p = ros2(self.cli, self.domain, *args, timeout=timeout)
+            if not any(w in p.stdout + p.stderr for w in UNDISCOVERED):
+                break
+        return p
+
+    def many(self, calls):
+        """Several ``ros2`` calls at once (each is a separate process): their results in order."""
+        with cf.ThreadPoolExecutor(max_workers=6) as pool:
+            return list(pool.map(lambda args: self.ros2(*args), calls))
+
+
+@pytest.fixture(scope="module")
+def live(ros2_cli, tmp_path_factory):
+    """ros2 launch of the closed loop with a step count it does not reach while this module runs,
+    stepping (its first outlet measurements seen) before the tests use it."""
+    domain = allocate_domain()
+    tmp = tmp_path_factory.mktemp("live")
+    launch = Launch(ros2_cli, domain, tmp / "launch.log", seed=LIVE_SEED, max_steps=LIVE_STEPS,
+                    output_dir=tmp / "bag")
+    try:
+        ready = launch.wait_for("plant ready", "mpc ready", budget_s=600)
+        assert ready, launch.output()[-4000:]
+        p = ros2(ros2_cli, domain, "topic", "echo", "--once", *NO_DAEMON, topics.OUTLET, OUTLET_TYPE,
+                 timeout=300)
+        assert p.returncode == 0 and "d90_m" in p.stdout, (p.stdout, p.stderr, launch.output()[-3000:])
+        yield Live(ros2_cli, domain, tmp, launch)
+    finally:
+        if launch.alive():
+            launch.interrupt(2)
+            try:
+                launch.popen.wait(timeout=120)
+            except subprocess.TimeoutExpired:
+                launch.kill()
+        _stop_daemon(ros2_cli, domain)
+        release_domain(domain)
+
+
+def _node_info(text: str) -> dict:
+    """``ros2 node info`` output: {section: {name: type}}."""
+    out, section = {}, None
+    for ln in text.splitlines():
+        if ln.strip().endswith(":") and ln.startswith("  ") and not ln.startswith("    "):
+            section = ln.strip()[:-1]
+            out[section] = {}
+        elif section and ln.startswith("    ") and ": " in ln:
+            name, typ = ln.strip().split(": ", 1)
+            out[section][name] = typ
+    return out
+
+
+#: what each node of the loop publishes and subscribes to (the topic contract, sfc_contract.topics)
+NODE_TOPICS = {
+    "/sfc_plant": {"Publishers": {topics.OUTLET: "sfc_interfaces/msg/OutletMeasurement",
+                                  topics.PSD: "sfc_interfaces/msg/ParticleSizeDistribution",
+                                  topics.FEED: "sfc_interfaces/msg/FeedCondition",
+                                  topics.APPLIED_SETPOINT: "sfc_interfaces/msg/FlowSetpoint",
+                                  topics.CLOCK: "rosgraph_msgs/msg/Clock",
+                                  topics.DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray"},
+                   "Subscribers": {topics.SETPOINT: "sfc_interfaces/msg/FlowSetpoint"}},
+    "/sfc_estimator": {"Publishers": {topics.NARX_STATE: "sfc_interfaces/msg/NarxState"},
+                       "Subscribers": {topics.OUTLET: "sfc_interfaces/msg/OutletMeasurement",
+                                       topics.APPLIED_SETPOINT: "sfc_interfaces/msg/FlowSetpoint"}},
+    "/sfc_mpc_node": {"Publishers": {topics.SETPOINT: "sfc_interfaces/msg/FlowSetpoint",
+                                     topics.MPC_DIAGNOSTICS: "sfc_interfaces/msg/MpcDiagnostics"},
+                      "Subscribers": {topics.NARX_STATE: "sfc_interfaces/msg/NarxState"}},
+    "/sfc_recorder": {"Subscribers": {topics.OUTLET: "sfc_interfaces/msg/OutletMeasurement",
+                                      topics.SETPOINT: "sfc_interfaces/msg/FlowSetpoint",
+                                      topics.APPLIED_SETPOINT: "sfc_interfaces/msg/FlowSetpoint"}},
+}
+
+
+def test_ros2_node_list_and_node_info(live):
+    """``ros2 node list`` shows the four nodes of the loop; ``ros2 node info`` of each gives its
+    publishers and subscriptions of the topic contract and its parameter services."""
+    nodes = sorted(GRAPH.values())
+    for _ in range(10):         # discovery within the spin time may be partial on a loaded machine
+        listed = live.ros2("node", "list", *NO_DAEMON)
+        if set(nodes) <= set(listed.stdout.split()):
+            break
+    assert listed.returncode == 0 and set(nodes) <= set(listed.stdout.split()), listed.stdout
+    infos = live.many([("node", "info", n, *NO_DAEMON) for n in nodes])
+    for node, p in zip(nodes, infos):
+        assert p.returncode == 0, (node, p.stderr)
+        info = _node_info(p.stdout)
+        for section, wanted in NODE_TOPICS[node].items():
+            have = info.get(section, {})
+            assert {t: have.get(t) for t in wanted} == wanted, (node, section, p.stdout)
+        assert f"{node}/get_parameters" in info.get("Service Servers", {}), (node, p.stdout)
+
+
+def test_ros2_topic_echo_and_hz_of_the_outlet(live):
+    """``ros2 topic echo`` prints the outlet measurements as the plant publishes them (steps
+    increasing, the six outputs, the stamp on sim time), ``ros2 topic hz`` measures a rate."""
+    env = _env(live.cli, live.domain)
+    echo = subprocess.Popen(["ros2", "topic", "echo", *NO_DAEMON, topics.OUTLET, OUTLET_TYPE], env=env, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
+                            start_new_session=True)
+    hz = subprocess.Popen(["ros2", "topic", "hz", "--window", "5", topics.OUTLET], env=env, text=True,
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
+                          start_new_session=True)
+    try:
+        docs, text = [], ""
+        while len(docs) < 3:
+            line = echo.stdout.readline()
+            assert line, (text, echo.stderr.read() if echo.poll() is not None else "")
+            if line.strip() == "---":
+                docs.append(yaml.safe_load(text))
+                text = ""
+            else:
+                text += line
+        rate_line = ""
+        while "average rate" not in rate_line:
+            rate_line = hz.stdout.readline()
+            assert rate_line, hz.stderr.read() if hz.poll() is not None else "hz ended"
+    finally:
+        for p in (echo, hz):
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGINT)
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+    steps = [d["step"] for d in docs]
+    assert steps == sorted(set(steps)), steps
+    for d in docs:
+        assert set(d) >= {"header", "step", "t_pm_k", "t_tm_k", "c_pm_kgkg", "d10_m", "d50_m", "d90_m",
+                          "particle_count"}, d
+        assert 0 < d["d10_m"] <= d["d50_m"] <= d["d90_m"] < 1e-2 and 250 < d["t_pm_k"] < 400, d
+    # stamped on sim time: the sample time (50 s) per step
+    stamps = [d["header"]["stamp"]["sec"] * 10**9 + d["header"]["stamp"]["nanosec"] for d in docs]
+    assert [t - stamps[0] for t in stamps] == [50 * 10**9 * (k - steps[0]) for k in steps], (stamps, steps)
+    rate = float(rate_line.split("average rate:")[1].split()[0])
+    assert rate > 0 and np.isfinite(rate), rate_line
+
+
+def _config_names(node: str) -> set:
+    (body,) = yaml.safe_load(Path(f"{INSTALL}/share/sfc_bringup/config/{node}.yaml").read_text()).values()
+    return set(body["ros__parameters"])
+
+
+def test_ros2_param_list_and_get_of_every_node(live):
+    """``ros2 param list`` of each node has every parameter of its sfc_bringup/config file;
+    ``ros2 param get`` gives what the launch arguments, the scenario and the config files set
+    (the feed schedule: a list launch_ros wrote as !!python/tuple, read by rcl as a double array)."""
+    from sfc_contract.scenario import load_scenario
+
+    scenario = load_scenario("case_study_1").with_overrides(seed=LIVE_SEED, control_steps=LIVE_STEPS)
+    files = {"/sfc_plant": "plant", "/sfc_estimator": "estimator", "/sfc_mpc_node": "mpc",
+             "/sfc_recorder": "recorder"}
+    gets = {
+        ("/sfc_plant", "feed_schedule_times_s"):
+            f"Double values are: {scenario.plant_parameters()['feed_schedule_times_s']!r}",
+        ("/sfc_plant", "max_steps"): f"Integer value is: {scenario.max_steps}",
+        ("/sfc_estimator", "use_sim_time"): "Boolean value is: True",
+        ("/sfc_mpc_node", "model_kind"): "String value is: cqr",
+        ("/sfc_recorder", "output_dir"): f"String value is: {live.bag}",
+    }
+    listed = live.many([("param", "list", n, *NO_DAEMON) for n in files])
+    got = live.many([("param", "get", n, name, *NO_DAEMON) for n, name in gets])
+    for (node, stem), p in zip(files.items(), listed):
+        assert p.returncode == 0, (node, p.stderr)
+        names = set(p.stdout.split())
+        assert _config_names(stem) | {"use_sim_time"} <= names, (node, _config_names(stem) - names)
+    for (node, name), p in zip(gets, got):
+        assert p.returncode == 0 and p.stdout.strip() == gets[node, name], (node, name, p.stdout, p.stderr)
+
+
+#: ``ros2 param set`` on the running loop: (node, parameter, value, the reply's line, the value
+#: ``ros2 param get`` gives afterwards). What docs/authority.md says: every parameter is read-only
+#: (refused with the reason) but command_mode, the one set at run time (logged).
+PARAM_SETS = [
+    ("/sfc_plant", "seed", "5", "Setting parameter failed: Trying to set a read-only parameter: seed.",
+     f"Integer value is: {LIVE_SEED}"),
+    ("/sfc_mpc_node", "model_kind", "nn",
+     "Setting parameter failed: Trying to set a read-only parameter: model_kind.", "String value is: cqr"),
+    ("/sfc_estimator", "lag", "2", "Setting parameter failed: Trying to set a read-only parameter: lag.",
+     None),
+    ("/sfc_plant", "command_mode", "manual", "Set parameter successful", "String value is: manual"),
+    ("/sfc_plant", "command_mode", "controller", "Set parameter successful", "String value is: controller"),
+]
+
+
+def test_ros2_param_set(live):
+    """``ros2 param set`` of each row of PARAM_SETS: the reply, then the value ``ros2 param get``
+    gives (the rows of one parameter in their order, the parameters side by side)."""
+    def apply(rows):
+        for node, name, value, reply, after in rows:
+            p = live.ros2("param", "set", node, name, value, *NO_DAEMON)
+            # the reply is one line, on stderr when refused
+            assert p.returncode == 0 and (p.stdout + p.stderr).strip() == reply, (node, name, value, p)
+            if after is not None:
+                p = live.ros2("param", "get", node, name, *NO_DAEMON)
+                assert p.stdout.strip() == after, (node, name, p.stdout, p.stderr)
+
+    by_parameter = {}
+    for row in PARAM_SETS:
+        by_parameter.setdefault(row[:2], []).append(row)
+    with cf.ThreadPoolExecutor(max_workers=len(by_parameter)) as pool:
+        for f in [pool.submit(apply, rows) for rows in by_parameter.values()]:
+            f.result()
+
+
+def test_ctrl_c_of_ros2_launch(live):
+    """Ctrl-C of the launch, twice (SIGINT to its process group, as a terminal sends it): launch
+    and every node exit 0 without a traceback and the bag is finalised (complete, with its
+    metadata). Last in this module: it ends the loop the tests above use."""
+    from sfc_bags.reader import open_bag
+
+    assert live.launch.alive(), live.launch.output()[-3000:]
+    live.launch.interrupt(times=2)
+    _assert_clean_end(live.launch, live.launch.wait(budget_s=120))
+    assert (live.bag / "metadata.yaml").is_file()
+    reader = open_bag(live.bag)
+    assert not reader.truncated, reader.problem
+    outlet = [m.step for _, m in reader.decoded([topics.OUTLET])]
+    assert len(outlet) >= 3 and outlet == list(range(len(outlet))), outlet[:5]
+    assert "wrote" in live.launch.output()          # the recorder's closing line
+
