@@ -34,7 +34,7 @@ def test_launch_ros_parameter_file_of_the_plant_is_read():
     assert "!!python/tuple" in open(path).read()
     params = load_parameter_file(path)["/**"]["ros__parameters"]
     assert params["feed_schedule_times_s"] == [1950.0] and params["feed_schedule_w_cryst"] == [0.001]
-    assert params["seed"] == 1 and params["use_sim_time"] is False
+    assert params["seed"] == 1 and params["initial_state"] == "steady" and params["sample_time_s"] == 50.0
     # the project's strict reader reads a tuple as a list too
     assert load_yaml(path)["/**"]["ros__parameters"]["feed_schedule_times_s"] == [1950.0]
     argv = ["plant_node", "--ros-args", "-r", "__node:=sfc_plant", "--params-file",

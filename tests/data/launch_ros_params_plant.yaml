@@ -1,7 +1,8 @@
 /**:
   ros__parameters:
     authority_controller: sfc_mpc_node
-    authority_key_file: /tmp/sfc-authority-a2i28eno/authority.key
+    authority_key_file: /tmp/sfc-authority-38xzhq3_/authority.key
+    exit_linger_s: 1.0
     feed_schedule_times_s: !!python/tuple
     - 1950.0
     feed_schedule_w_cryst: !!python/tuple
@@ -15,7 +16,9 @@
     mode: lockstep
     sample_time_s: 50.0
     seed: 1
+    startup_min_diagnostics_subscribers: 1
     startup_min_outlet_subscribers: 2
     startup_min_setpoint_publishers: 1
-    use_sim_time: false
+    startup_settle_s: 1.0
+    startup_timeout_s: 120.0
     w_cryst: 0.01
