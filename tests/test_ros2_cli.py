@@ -560,8 +560,16 @@ def test_ros2_param_list_and_get_of_every_node(live):
 
 
 #: ``ros2 param set`` on the running loop: (node, parameter, value, the reply's line, the value
-#: ``ros2 param get`` gives afterwards). What docs/authority.md says: every parameter is read-only
-#: (refused with the reason) but command_mode, the one set at run time (logged).
+#: ``ros2 param get`` gives afterwards). What docs/authority.md says: every parameter is read-only at
+#: run time: one with a read-only descriptor refused by rclpy with its reason, every other one (the
+#: ones declared writable, use_sim_time, command_mode: that changes only through an operator-signed
+#: request) by the node's lock (sfc_ros.params.lock_parameters) with READ_ONLY_REASON.
+def _locked(name: str) -> str:
+    from sfc_ros.params import READ_ONLY_REASON
+
+    return f"Setting parameter failed: {name}: {READ_ONLY_REASON}"
+
+
 PARAM_SETS = [
     ("/sfc_plant", "seed", "5", "Setting parameter failed: Trying to set a read-only parameter: seed.",
      f"Integer value is: {LIVE_SEED}"),
@@ -569,8 +577,8 @@ PARAM_SETS = [
      "Setting parameter failed: Trying to set a read-only parameter: model_kind.", "String value is: cqr"),
     ("/sfc_estimator", "lag", "2", "Setting parameter failed: Trying to set a read-only parameter: lag.",
      None),
-    ("/sfc_plant", "command_mode", "manual", "Set parameter successful", "String value is: manual"),
-    ("/sfc_plant", "command_mode", "controller", "Set parameter successful", "String value is: controller"),
+    ("/sfc_plant", "command_mode", "manual", _locked("command_mode"), "String value is: controller"),
+    ("/sfc_recorder", "use_sim_time", "true", _locked("use_sim_time"), "Boolean value is: False"),
 ]
 
 
