@@ -1,0 +1,166 @@
+#!/usr/bin/env python
+"""Reference optima of the multi-stage MPC: record them once, check any later solver against them.
+
+    python scripts/mpc_reference.py record [--out FILE]     # today's optima -> FILE
+    python scripts/mpc_reference.py check  [--ref FILE]     # re-solve, compare, exit 1 on a mismatch
+
+What is stored (default tests/support/mpc_reference.json), with the digest of each shipped
+artifact so that a retrained model is reported instead of compared:
+
+* the benchmark sequence (``sfc_mpc_node.mpc.bench.closed_loop_states``, 20 states per kind, NN /
+  CQR / BLL): every NARX state and our warm-started solution of it (first move u0, cost,
+  iterations).  ``check`` re-solves the STORED states in the same order with the same warm start,
+  so both solvers see identical inputs;
+* case study 1 in process (``sfc_cli.inprocess.run_inprocess``, 150 steps, CQR): the applied
+  setpoints and the cost of every step.  A closed loop feeds every solution back, so ``check``
+  compares the whole trajectory.
+
+Criterion (issue 19): |dJ| / max(1, |J|) <= 1e-6 and |du0| <= 1e-6 of the operating window.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+for _sub in ("sfc_contract", "sfc_ros", "sfc_plant", "sfc_estimator", "sfc_mpc_node", "sfc_cli", "bags"):
+    sys.path.insert(0, os.path.join(ROOT, _sub))
+
+DEFAULT_REF = os.path.join(ROOT, "tests", "support", "mpc_reference.json")
+KINDS = ("nn", "cqr", "bll")
+N_STATES = 20
+J_TOL = 1e-6
+U_TOL = 1e-6
+
+
+def _digest(kind: str) -> str:
+    from sfc_contract import paths
+    return hashlib.sha256(paths.model_path(kind).read_bytes()).hexdigest()[:16]
+
+
+def _window():
+    from sfc_mpc_node.mpc import MpcConfig
+    lo, hi = MpcConfig().bounds()
+    return np.array(hi) - np.array(lo)
+
+
+def bench_sequence(kind: str) -> dict:
+    from sfc_mpc_node.mpc import MpcConfig, MultiStageMpc
+    from sfc_mpc_node.mpc.bench import closed_loop_states, load_model
+    art, _ = load_model(kind)
+    mpc = MultiStageMpc.from_artifact(art, MpcConfig())
+    states, sols, _ = closed_loop_states(art, mpc, N_STATES)
+    return {"digest": _digest(kind),
+            "states": [{"y_history": s.y_history.tolist(), "u_history": s.u_history.tolist(),
+                        "w_cryst": float(s.w_cryst), "step": int(s.step)} for s in states],
+            "u0": [sol.u0.tolist() for sol in sols], "cost": [float(sol.cost) for sol in sols],
+            "iterations": [int(sol.iterations) for sol in sols],
+            "success": [bool(sol.success) for sol in sols]}
+
+
+def resolve_sequence(kind: str, ref: dict, config=None):
+    """Our solutions of the stored states, warm-started in order (u0 (n, 3), cost (n,), iterations)."""
+    from sfc_contract.narx import NarxState
+    from sfc_mpc_node.mpc import MpcConfig, MultiStageMpc
+    from sfc_mpc_node.mpc.bench import load_model
+    art, _ = load_model(kind)
+    mpc = MultiStageMpc.from_artifact(art, config or MpcConfig())
+    u0, cost, iters = [], [], []
+    for s in ref["states"]:
+        st = NarxState(y_history=np.array(s["y_history"]), u_history=np.array(s["u_history"]),
+                       w_cryst=s["w_cryst"], step=s["step"])
+        sol = mpc.solve(st)
+        u0.append(sol.u0)
+        cost.append(sol.cost)
+        iters.append(sol.iterations)
+    return np.array(u0), np.array(cost), iters, mpc
+
+
+def case_study_1() -> dict:
+    from sfc_cli.inprocess import run_inprocess
+    from sfc_contract.scenario import load_scenario
+    run = run_inprocess(load_scenario("case_study_1"), "cqr")
+    d = run.diagnostics
+    return {"digest": _digest("cqr"), "steps": len(d),
+            "q_m3s": [[x["q_pm_m3s"], x["q_tm_m3s"], x["q_air_m3s"]] for x in d],
+            "cost": [x["cost"] for x in d], "fallback": [bool(x["fallback"]) for x in d],
+            "solve_time_s": [x["solve_time_s"] for x in d], "wall_s": run.wall_s}
+
+
+def rel_dj(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    both_nan = np.isnan(a) & np.isnan(b)
+    return np.where(both_nan, 0.0, np.abs(a - b) / np.maximum(1.0, np.abs(b)))
+
+
+def record(out: str) -> int:
+    ref = {"criterion": {"rel_cost": J_TOL, "u0_of_window": U_TOL}, "bench": {}}
+    for kind in KINDS:
+        t0 = time.perf_counter()
+        ref["bench"][kind] = bench_sequence(kind)
+        print(f"[{kind}] {N_STATES} states recorded ({time.perf_counter() - t0:.1f} s)")
+    t0 = time.perf_counter()
+    ref["case_study_1"] = case_study_1()
+    print(f"[case study 1] {ref['case_study_1']['steps']} steps recorded ({time.perf_counter() - t0:.1f} s)")
+    with open(out, "w") as f:
+        json.dump(ref, f, indent=1)
+    print(f"wrote {out}")
+    return 0
+
+
+def check(path: str, with_case_study: bool = True) -> int:
+    with open(path) as f:
+        ref = json.load(f)
+    win = _window()
+    bad = 0
+    for kind in KINDS:
+        r = ref["bench"][kind]
+        if r["digest"] != _digest(kind):
+            print(f"[{kind}] the shipped artifact changed since the reference was recorded: not compared")
+            continue
+        u0, cost, iters, _ = resolve_sequence(kind, r)
+        dj = float(np.max(rel_dj(cost, r["cost"])))
+        du = float(np.max(np.abs(u0 - np.array(r["u0"])) / win))
+        ok = dj <= J_TOL and du <= U_TOL
+        bad += not ok
+        print(f"[{kind}] {len(cost)} states: max |dJ|/|J| {dj:.2e}, max |du0| {du:.2e} of the window, "
+              f"iterations {iters} (reference {r['iterations']}): {'same optimum' if ok else 'DIFFERENT'}")
+    if with_case_study and "case_study_1" in ref:
+        r = ref["case_study_1"]
+        if r["digest"] != _digest("cqr"):
+            print("[case study 1] the shipped cqr artifact changed: not compared")
+        else:
+            now = case_study_1()
+            dj = float(np.max(rel_dj(now["cost"], r["cost"])))
+            du = float(np.max(np.abs(np.array(now["q_m3s"]) - np.array(r["q_m3s"])) / win))
+            same_fb = now["fallback"] == r["fallback"]
+            ok = dj <= J_TOL and du <= U_TOL and same_fb and now["steps"] == r["steps"]
+            bad += not ok
+            print(f"[case study 1] {now['steps']} steps: max |dJ|/|J| {dj:.2e}, max |du| {du:.2e} of the "
+                  f"window, fallbacks equal {same_fb}; wall {now['wall_s']:.1f} s (reference "
+                  f"{r['wall_s']:.1f} s): {'same trajectory' if ok else 'DIFFERENT'}")
+    return 1 if bad else 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("record")
+    r.add_argument("--out", default=DEFAULT_REF)
+    c = sub.add_parser("check")
+    c.add_argument("--ref", default=DEFAULT_REF)
+    c.add_argument("--no-case-study", action="store_true")
+    a = ap.parse_args(argv)
+    if a.cmd == "record":
+        return record(a.out)
+    return check(a.ref, not a.no_case_study)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
