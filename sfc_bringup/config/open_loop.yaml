@@ -53,6 +53,7 @@ sfc_open_loop:
     structured_derivatives: true            # exact Jacobian / Hessian assembled from the network structure
     expand: true                            # expand the NLP to one SX graph (fast evaluation, slower build)
     jit: false                              # gcc-compile the NLP functions
+    codegen: false                          # the NLP functions as generated C (gcc, cached by content)
     tol: 1.0e-6                             # solver tolerance
     acceptable_tol: 1.0e-4                  # ipopt acceptable tolerance
     max_iter: 200                           # solver iterations per solve

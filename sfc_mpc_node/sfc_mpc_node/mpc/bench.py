@@ -9,12 +9,24 @@ that the d90 bound becomes active, inputs from our controller); every state solv
 same sequence).  The optimum of both is
 compared with OUR objective evaluated at do-mpc's input plan (same NLP, see dompc_ref.py).
 
+Also per kind: where our solve's wall time goes (``mpc_part_ms_median_<kind>_python``: the
+Python work of ``solve`` around the solver call -- parameters, initial guess, warm start, the
+predictions of the result; ``_functions``: the NLP's function and derivative evaluations;
+``_ipopt``: the rest of the solver call -- linear solver, Ipopt's own work, the interface), the
+time per Ipopt iteration, the build time, and (not with --quick) the variants: lifted shooting,
+CasADi's generic derivatives, cold starts, and the generated-C path (``codegen``) with its build
+time from a cold and from a warm code cache.  docs/mpc_performance.md has the figures.
+
     python -m sfc_mpc_node.mpc.bench [--quick] [--kinds cqr,bll]
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import shutil
 import sys
+import tempfile
 import time
 from typing import List, Tuple
 
@@ -25,6 +37,7 @@ from sfc_contract.narx import NarxState, regressor
 from sfc_contract.units import ml_min_to_m3s
 
 from ..surrogate import build_casadi, load_artifact
+from . import codegen
 from .config import MpcConfig
 from .problem import MultiStageMpc
 
@@ -76,6 +89,40 @@ def closed_loop_states(art, mpc: MultiStageMpc, n_states: int, seed: int = 0,
     return states, sols, np.array(walls)
 
 
+@contextlib.contextmanager
+def _code_cache(path: str):
+    """The code cache at ``path`` for the duration (sfc_mpc_node.mpc.codegen.CACHE_ENV)."""
+    old = os.environ.get(codegen.CACHE_ENV)
+    os.environ[codegen.CACHE_ENV] = path
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(codegen.CACHE_ENV, None)
+        else:
+            os.environ[codegen.CACHE_ENV] = old
+
+
+def parts_ms(sols, walls) -> dict:
+    """Medians over the solves [ms]: Python work around the solver call, function evaluations,
+    the rest of the solver; ms per Ipopt iteration; per function calls and ms per call."""
+    walls = np.asarray(walls)
+    solver = np.array([s.solve_time_s for s in sols])
+    parts = [s.parts_s() for s in sols]
+    iters = max(1, sum(s.iterations for s in sols))
+    names = sorted({k[len("t_wall_"):] for s in sols for k in s.stats if k.startswith("t_wall_nlp")})
+    per = {}
+    for n in names:
+        calls = np.array([s.stats.get("n_call_" + n, 0) for s in sols], dtype=float)
+        t = np.array([s.stats.get("t_wall_" + n, 0.0) for s in sols])
+        if calls.sum() > 0:
+            per[n] = {"n": float(np.median(calls)), "ms": float(t.sum() / calls.sum() * 1e3)}
+    return {"part_python_ms": float(np.median(walls - solver) * 1e3),
+            "part_functions_ms": float(np.median([p["functions"] for p in parts]) * 1e3),
+            "part_ipopt_ms": float(np.median([p["ipopt"] for p in parts]) * 1e3),
+            "ms_per_iteration": float(solver.sum() / iters * 1e3), "per_function": per}
+
+
 def _quiet():
     import warnings
     warnings.filterwarnings("ignore", message=".*casadi.*")
@@ -95,6 +142,7 @@ def bench_kind(kind: str, n_states: int, with_dompc: bool, log=print,
     states, sols, walls = closed_loop_states(art, mpc, n_states)
     res = {"src": src, "build_s": build, "ours_ms": walls * 1e3,
            "ours_iter": [s.iterations for s in sols], "ours_ok": [s.success for s in sols]}
+    res.update(parts_ms(sols, walls))
     active = [bool(np.max(s.eps_m) > 1e-12
                    or np.max(s.d90_pred) > cfg.d90_max_m - 1e-8) for s in sols]
     log(f"[{kind}] model: {src}; ours ({cfg.solver}, {cfg.shooting} shooting, {cfg.hessian} "
@@ -102,11 +150,29 @@ def bench_kind(kind: str, n_states: int, with_dompc: bool, log=print,
         f"{mpc.n_constraints} constraints, build {build:.2f} s; solve median "
         f"{np.median(walls) * 1e3:.1f} ms, max {np.max(walls) * 1e3:.1f} ms, iterations "
         f"{res['ours_iter']}; d90 bound active in {sum(active)}/{len(active)} states")
+    log(f"[{kind}] ours, where a solve's wall time goes (median over the states): python "
+        f"{res['part_python_ms']:.2f} ms, functions {res['part_functions_ms']:.2f} ms, ipopt "
+        f"{res['part_ipopt_ms']:.2f} ms; {res['ms_per_iteration']:.2f} ms per iteration; function "
+        f"evaluations per solve (median) " + ", ".join(
+            f"{k} {v['n']:g} x {v['ms']:.3f} ms" for k, v in res["per_function"].items()))
     if variants:
+        cold_dir = tempfile.mkdtemp(prefix="sfc_bench_code_cache_")
+        with _code_cache(cold_dir):
+            t0 = time.perf_counter()
+            MultiStageMpc.from_artifact(art, cfg.replace(codegen=True))
+            res["codegen_build_cold_s"] = time.perf_counter() - t0
+            res["codegen_build_cold_how"] = codegen.last_build["how"]
         for label, kw in (("lifted", {"shooting": "lifted"}),
                           ("genericAD", {"structured_derivatives": False}),
-                          ("cold", {"warm_start": False})):
-            vm = MultiStageMpc.from_artifact(art, cfg.replace(**kw))
+                          ("cold", {"warm_start": False}),
+                          ("codegen", {"codegen": True})):
+            with _code_cache(cold_dir):                 # warm for codegen: compiled just above
+                vm = MultiStageMpc.from_artifact(art, cfg.replace(**kw))
+            if label == "codegen":
+                res["codegen_build_warm_s"] = vm.build_time_s
+                log(f"[{kind}] codegen build: cold code cache {res['codegen_build_cold_s']:.2f} s "
+                    f"({res['codegen_build_cold_how']}), warm {vm.build_time_s:.2f} s "
+                    f"({codegen.last_build['how']})")
             vw, vi = [], []
             for st in states:
                 t1 = time.perf_counter()
@@ -117,6 +183,7 @@ def bench_kind(kind: str, n_states: int, with_dompc: bool, log=print,
             log(f"[{kind}] ours variant {label} ({kw}): build {vm.build_time_s:.2f} s, solve "
                 f"median {np.median(vw) * 1e3:.1f} ms, max {np.max(vw) * 1e3:.1f} ms, "
                 f"iterations {vi}")
+        shutil.rmtree(cold_dir, ignore_errors=True)
     if not with_dompc:
         return res
     t0 = time.perf_counter()
@@ -156,6 +223,10 @@ def run(quick: bool = False, kinds=("nn", "cqr", "bll"), log=None) -> List[Tuple
                        variants=not quick)
         out.append((f"mpc_solve_ms_median_{kind}", float(np.median(r["ours_ms"])), "ms"))
         out.append((f"mpc_solve_ms_max_{kind}", float(np.max(r["ours_ms"])), "ms"))
+        for part in ("python", "functions", "ipopt"):
+            out.append((f"mpc_part_ms_median_{kind}_{part}", r[f"part_{part}_ms"], "ms"))
+        out.append((f"mpc_ms_per_iteration_{kind}", r["ms_per_iteration"], "ms"))
+        out.append((f"mpc_build_s_{kind}", r["build_s"], "s"))
         if "dompc_ms" in r:
             out.append((f"mpc_dompc_solve_ms_median_{kind}", float(np.median(r["dompc_ms"])), "ms"))
             out.append((f"mpc_speedup_vs_dompc_{kind}",
@@ -168,6 +239,12 @@ def run(quick: bool = False, kinds=("nn", "cqr", "bll"), log=None) -> List[Tuple
                 r["ours_genericAD_ms"])), "ms"))
             out.append((f"mpc_solve_ms_median_{kind}_cold", float(np.median(r["ours_cold_ms"])),
                         "ms"))
+            out.append((f"mpc_solve_ms_median_{kind}_codegen", float(np.median(r["ours_codegen_ms"])),
+                        "ms"))
+            out.append((f"mpc_codegen_speedup_{kind}", float(np.median(r["ours_ms"]) / np.median(
+                r["ours_codegen_ms"])), "x"))
+            out.append((f"mpc_build_s_{kind}_codegen_cold", r["codegen_build_cold_s"], "s"))
+            out.append((f"mpc_build_s_{kind}_codegen_warm", r["codegen_build_warm_s"], "s"))
     return out
 
 
