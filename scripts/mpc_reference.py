@@ -16,6 +16,10 @@ artifact so that a retrained model is reported instead of compared:
   compares the whole trajectory.
 
 Criterion (issue 19): |dJ| / max(1, |J|) <= 1e-6 and |du0| <= 1e-6 of the operating window.
+
+The solves run with the wall-clock deadline (``deadline_s``) raised to an hour: on a loaded machine
+a solve past the default 5 s ends early (a fallback in closed loop) and the comparison would show
+the load, not the solver.  The deadline changes nothing else (recorded: every solve succeeded).
 """
 from __future__ import annotations
 
@@ -35,6 +39,7 @@ for _sub in ("sfc_contract", "sfc_ros", "sfc_plant", "sfc_estimator", "sfc_mpc_n
 DEFAULT_REF = os.path.join(ROOT, "tests", "support", "mpc_reference.json")
 KINDS = ("nn", "cqr", "bll")
 N_STATES = 20
+DEADLINE_S = 3600.0
 J_TOL = 1e-6
 U_TOL = 1e-6
 
@@ -54,7 +59,7 @@ def bench_sequence(kind: str) -> dict:
     from sfc_mpc_node.mpc import MpcConfig, MultiStageMpc
     from sfc_mpc_node.mpc.bench import closed_loop_states, load_model
     art, _ = load_model(kind)
-    mpc = MultiStageMpc.from_artifact(art, MpcConfig())
+    mpc = MultiStageMpc.from_artifact(art, MpcConfig(deadline_s=DEADLINE_S))
     states, sols, _ = closed_loop_states(art, mpc, N_STATES)
     return {"digest": _digest(kind),
             "states": [{"y_history": s.y_history.tolist(), "u_history": s.u_history.tolist(),
@@ -70,7 +75,7 @@ def resolve_sequence(kind: str, ref: dict, config=None):
     from sfc_mpc_node.mpc import MpcConfig, MultiStageMpc
     from sfc_mpc_node.mpc.bench import load_model
     art, _ = load_model(kind)
-    mpc = MultiStageMpc.from_artifact(art, config or MpcConfig())
+    mpc = MultiStageMpc.from_artifact(art, config or MpcConfig(deadline_s=DEADLINE_S))
     u0, cost, iters = [], [], []
     for s in ref["states"]:
         st = NarxState(y_history=np.array(s["y_history"]), u_history=np.array(s["u_history"]),
@@ -83,9 +88,21 @@ def resolve_sequence(kind: str, ref: dict, config=None):
 
 
 def case_study_1() -> dict:
+    import re
+    import tempfile
+
     from sfc_cli.inprocess import run_inprocess
+    from sfc_contract import paths
     from sfc_contract.scenario import load_scenario
-    run = run_inprocess(load_scenario("case_study_1"), "cqr")
+    text = paths.bringup_file("config", "mpc.yaml").read_text()
+    text, n = re.subn(r"^(\s*deadline_s:)\s*[0-9.eE+-]+", rf"\g<1> {DEADLINE_S}", text, flags=re.M)
+    assert n == 1, "mpc.yaml: no deadline_s"
+    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
+        f.write(text)
+    try:
+        run = run_inprocess(load_scenario("case_study_1"), "cqr", params_files={"sfc_mpc_node": f.name})
+    finally:
+        os.unlink(f.name)
     d = run.diagnostics
     return {"digest": _digest("cqr"), "steps": len(d),
             "q_m3s": [[x["q_pm_m3s"], x["q_tm_m3s"], x["q_air_m3s"]] for x in d],
