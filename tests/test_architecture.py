@@ -246,6 +246,9 @@ FORBIDDEN = (WORK, HOME, ROOT_DIR, SHARED, NOTES, WHEEL_BUILD)
 ALLOWED = {
     # rewrites exactly this prefix, which the PyPI ROS wheels' CMake files name, to the local one
     ("scripts/fix_ros_wheels.py", WHEEL_BUILD),
+    # CI and tests may build the real ROS 2 command line from the sources CI keeps beside the
+    # repository (the project rules' one exception); a plain clone has none and skips
+    ("scripts/ros2cli.sh", SHARED),
 }
 
 
