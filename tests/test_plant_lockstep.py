@@ -586,3 +586,35 @@ def test_authority_config_errors_name_the_parameter_or_file(steady_file, tmp_pat
         build_verifier(PlantNodeConfig(authority_operator_key_file=key_files[1]))
     v = build_verifier(PlantNodeConfig(authority_key_file=key_files[0], authority_controller="/ns/ctl"))
     assert set(v.keys) == {"ctl", "sfc_operator"} and v.keys["ctl"] == v.keys["sfc_operator"]
+
+
+def test_a_controller_gone_from_the_graph_ends_the_run_after_the_timeout(steady_file):
+    """controller_lost_timeout_s: the commanding node seen on /sfc/setpoint, then missing from its
+    publishers for the timeout (its host died or is unreachable beyond the DDS lease): the plant
+    holds meanwhile, then says so and ends (exit code 4 through the node's main)."""
+    loop, clock, _ = started(steady_file, controller_lost_timeout_s=30.0, lockstep_timeout_s=10.0)
+    assert not loop.on_report_tick(["/sfc_plant_other"]) or not loop.controller_lost   # never seen yet
+    clock.advance(100.0)
+    loop.on_report_tick(["/other"])
+    assert loop.phase == "running" and not loop.controller_lost     # not lost before it was there
+    loop.on_report_tick(["/sfc_mpc_node"])
+    clock.advance(10.0)
+    loop.on_timeout()                                  # a held step while it is gone
+    loop.on_report_tick([])
+    clock.advance(19.0)
+    assert "Finish" not in kinds(loop.on_report_tick([]))
+    loop.on_report_tick(["/sfc_mpc_node"])             # back within the timeout: seen anew
+    clock.advance(29.0)
+    assert "Finish" not in kinds(loop.on_report_tick([]))
+    clock.advance(1.5)
+    acts = loop.on_report_tick([])
+    assert "Finish" in kinds(acts) and loop.phase == "done"
+    assert "controller 'sfc_mpc_node' lost" in loop.controller_lost and "misses 1" in loop.controller_lost
+    assert any(isinstance(a, ls.Log) and "exit code 4" in a.text for a in acts)
+    assert ls.EXIT_CONTROLLER_LOST == 4
+    clock.advance(1.0)
+    assert "Exit" in kinds(loop.on_linger_done()) and loop.finished
+    off, clock2, _ = started(steady_file, controller_lost_timeout_s=0.0)
+    off.on_report_tick(["/sfc_mpc_node"])
+    clock2.advance(1e5)
+    assert "Finish" not in kinds(off.on_report_tick([])) and off.phase == "running"

@@ -15,6 +15,19 @@
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
+    <participant profile_name="sfc_two_hosts_participant" is_default_profile="true">
+      <rtps>
+        <builtin>
+          <discovery_config>
+            <!-- a silent participant is dropped after 30 s (default 20 s): a link down for 20 s
+                 keeps every reader and writer matched, so what was sent meanwhile arrives when
+                 the link is back; a side that died is seen gone 30 s after its last word -->
+            <leaseDuration><sec>30</sec><nanosec>0</nanosec></leaseDuration>
+            <leaseAnnouncement><sec>3</sec><nanosec>0</nanosec></leaseAnnouncement>
+          </discovery_config>
+        </builtin>
+      </rtps>
+    </participant>
     <data_writer profile_name="sfc_two_hosts_writer" is_default_profile="true">
       <times>
         <!-- the first heartbeat after a sample: at once -->

@@ -29,6 +29,14 @@ from sfc_contract.outputs import OutputError
 from sfc_contract.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
 from sfc_ros.launcher import Graph
 
+#: the plant's exit code when its controller was gone longer than controller_lost_timeout_s
+#: (sfc_plant.lockstep.EXIT_CONTROLLER_LOST); sfc run ends with it too
+EXIT_CONTROLLER_LOST = 4
+
+
+class ControllerLost(RuntimeError):
+    """The plant ended the run: its controller was gone (exit code 4)."""
+
 
 def scenario_from_args(args) -> Scenario:
     """The scenario named by --scenario with the command line's overrides."""
@@ -91,6 +99,8 @@ def run_closed_loop(args) -> dict:
                 faults.tick(hosts, time.monotonic() - t_end)
             for node in graph.nodes:
                 if node is not end and not node.alive():
+                    if hosts and hosts.remote(node):    # the other host's: the plant must notice
+                        continue
                     raise completeness.node_failure(node)     # the recorder's disk full: exit 2
             if time.monotonic() - last_report > 10 and not args.quiet:
                 last_report = time.monotonic()
@@ -98,6 +108,9 @@ def run_closed_loop(args) -> dict:
             time.sleep(0.2)
         codes = graph.stop(last=spec.stop_last)   # the recorder gets what the others send to the end
     wall = time.monotonic() - t0
+    if codes.get(spec.end_role) == EXIT_CONTROLLER_LOST and spec.end_role == "plant":
+        said = [ln.split("]: ", 1)[-1] for ln in graph.node("plant").output().splitlines() if " lost: " in ln]
+        raise ControllerLost(f"plant: {said[-1] if said else 'its controller was lost'}; logs in {log_dir}")
     if codes.get(spec.end_role) != 0:
         raise RuntimeError(f"{spec.end_role} exited with {codes.get(spec.end_role)}; logs in {log_dir}")
     return {"bag": args.out, "wall_s": wall, "exit_codes": codes, "logs": log_dir,
@@ -209,6 +222,9 @@ def main(argv: list[str] | None = None) -> int:
         from sfc_cli.kpi import format_kpis, kpis_from_bag
 
         kpis = kpis_from_bag(result["bag"], scenario.d90_max_m)
+    except ControllerLost as exc:
+        print(f"sfc run: {exc}", file=sys.stderr)
+        return EXIT_CONTROLLER_LOST
     except (OutputError, BagError) as exc:     # the output directory or the bag: exit 2
         print(f"sfc run: {exc}", file=sys.stderr)
         return 2

@@ -114,6 +114,7 @@ class TwoHosts:
         self.loss_pct = 0.0
         self.link_is_up = False
         self.log: list = []          # (monotonic time, what) of every fault applied
+        self._remote_seen: set = set()
         self._made: list = []
         try:
             self._create()
@@ -211,38 +212,111 @@ class TwoHosts:
             env["FASTRTPS_DEFAULT_PROFILES_FILE"] = env["FASTDDS_DEFAULT_PROFILES_FILE"] = self.profile
         return env
 
+    def remote(self, node) -> bool:
+        """A node (a launcher NodeProcess named by its role) of host B: ``sfc run`` runs on host A
+        and leaves it to the plant to notice that one is gone (its controller_lost_timeout_s)."""
+        if node.name not in self._remote_seen and self.side_of(node.name) == "b":
+            self._remote_seen.add(node.name)
+            print(f"  two hosts: host B's {node.name} exited ({node.popen.returncode}); the plant on host A "
+                  "holds its setpoint until its controller is back or controller_lost_timeout_s", flush=True)
+        return self.side_of(node.name) == "b"
+
     def placement(self, role: str) -> dict:
         """Keyword arguments of :meth:`sfc_ros.launcher.Graph.start` that run ``role`` on its side."""
         side = self.side_of(role)
         return {"prefix": ["ip", "netns", "exec", self.ns[side]], "env": self.env(side)}
 
+    def _probe(self, side: str, function: str, arguments: dict, timeout_s: float):
+        """``sfc_cli.two_hosts.<function>(**arguments)`` in a probe process inside one side's
+        namespace (its DDS environment); its JSON result. TimeoutError when it timed out."""
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p and os.path.isdir(p)),
+                   **self.env(side))
+        env.pop("ROS_LOCALHOST_ONLY", None)
+        code = ("import json, sys\nfrom sfc_cli import two_hosts\n"
+                "try:\n print(json.dumps(getattr(two_hosts, sys.argv[1])(**json.loads(sys.argv[2]))))\n"
+                "except TimeoutError as exc:\n print(exc, file=sys.stderr); sys.exit(3)\n")
+        proc = subprocess.run(["ip", "netns", "exec", self.ns[side], sys.executable, "-c", code, function,
+                               json.dumps(arguments)], env=env, capture_output=True, text=True,
+                              timeout=timeout_s + 60)
+        if proc.returncode == 3:
+            raise TimeoutError(f"{SIDE_NAMES[side]}: {proc.stderr.strip()}")
+        if proc.returncode != 0:
+            raise RuntimeError(f"{SIDE_NAMES[side]}: the DDS probe failed: {proc.stderr.strip()[-1000:]}")
+        return json.loads(proc.stdout.strip().splitlines()[-1])
+
     def wait_for_subscribers(self, domain_id: int, wanted: Mapping[str, int], timeout_s: float,
                              side: str = "b") -> dict:
         """:func:`sfc_ros.launcher.wait_for_subscribers` from inside one side (a probe process in
         its namespace, discovering across the link)."""
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p and os.path.isdir(p)),
-                   **self.env(side))
-        env.pop("ROS_LOCALHOST_ONLY", None)
-        code = ("import json, sys\nfrom sfc_ros.launcher import wait_for_subscribers\n"
-                "a = json.loads(sys.argv[1])\n"
-                "try:\n print(json.dumps(wait_for_subscribers(a['domain'], a['wanted'], a['timeout'], 'SUBNET')))\n"
-                "except TimeoutError as exc:\n print(exc, file=sys.stderr); sys.exit(3)\n")
-        arg = json.dumps({"domain": int(domain_id), "wanted": dict(wanted), "timeout": float(timeout_s)})
-        proc = subprocess.run(["ip", "netns", "exec", self.ns[side], sys.executable, "-c", code, arg],
-                              env=env, capture_output=True, text=True, timeout=timeout_s + 60)
-        if proc.returncode == 3:
-            raise TimeoutError(f"{SIDE_NAMES[side]}: {proc.stderr.strip()}")
-        if proc.returncode != 0:
-            raise RuntimeError(f"{SIDE_NAMES[side]}: the discovery probe failed: {proc.stderr.strip()[-1000:]}")
-        return json.loads(proc.stdout.strip().splitlines()[-1])
+        return self._probe(side, "_probe_subscribers", {"domain": int(domain_id), "wanted": dict(wanted),
+                                                         "timeout": float(timeout_s)}, timeout_s)
+
+    def wait_node_gone(self, domain_id: int, node: str, timeout_s: float, side: str = "b") -> float:
+        """What one side sees of the other's death: wall seconds until ``node`` (seen first) is no
+        longer in this side's ROS graph (its participant's DDS lease ran out)."""
+        return self._probe(side, "_probe_node_gone", {"domain": int(domain_id), "node": node,
+                                                       "timeout": float(timeout_s)}, timeout_s)
+
+    def kill_side(self, side: str) -> list:
+        """SIGKILL every process in one side's namespace (the host dies); their pids."""
+        proc = _ip("netns", "pids", self.ns[side], check=False)
+        pids = [int(p) for p in proc.stdout.split()]
+        for pid in pids:
+            try:
+                os.kill(pid, 9)
+            except ProcessLookupError:
+                pass
+        self.log.append((time.monotonic(), f"killed {SIDE_NAMES[side]}: {len(pids)} processes"))
+        return pids
+
+
+def _probe_subscribers(domain: int, wanted: dict, timeout: float) -> dict:
+    from sfc_ros.launcher import wait_for_subscribers
+
+    return wait_for_subscribers(domain, wanted, timeout, discovery_range="SUBNET")
+
+
+def _probe_node_gone(domain: int, node: str, timeout: float) -> float:
+    """In a probe process: wait until ``node`` is in the graph, then until it is gone; the wall
+    seconds from the start of the probe until it was gone."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+
+    t0 = time.monotonic()
+    context = Context()
+    rclpy.init(context=context, domain_id=int(domain), signal_handler_options=SignalHandlerOptions.NO)
+    probe = rclpy.create_node("sfc_two_hosts_probe", context=context)
+    try:
+        seen = False
+        while time.monotonic() - t0 < timeout:
+            present = node in probe.get_node_names()
+            seen = seen or present
+            if seen and not present:
+                return time.monotonic() - t0
+            time.sleep(0.2)
+        raise TimeoutError(f"{node} {'still in' if seen else 'never in'} the graph after {timeout:g} s")
+    finally:
+        probe.destroy_node()
+        rclpy.shutdown(context=context)
 
 
 class FaultPlan:
     """Faults of ``sfc run --two-hosts`` at wall times after the plant's start: packet loss from
     the start, the link down at ``down_at_s`` for ``down_s``."""
 
-    def __init__(self, loss_pct: float = 0.0, link_down: str = ""):
+    def __init__(self, loss_pct: float = 0.0, link_down: str = "", kill_side: str = ""):
         self.loss_pct = float(loss_pct)
+        self.kill = None
+        if kill_side:
+            side, _, at = kill_side.partition(":")
+            try:
+                self.kill = (side.lower(), float(at))
+            except ValueError:
+                self.kill = None
+            if self.kill is None or self.kill[0] not in ("a", "b") or self.kill[1] < 0:
+                raise ValueError(f"--kill-side {kill_side!r}: a:AT_S or b:AT_S (wall seconds after the "
+                                 "plant's start)")
         self.down_at_s = self.down_s = None
         if link_down:
             try:
@@ -260,6 +334,12 @@ class FaultPlan:
             hosts.set_loss(self.loss_pct)
 
     def tick(self, hosts: TwoHosts, since_plant_s: float) -> None:
+        if self.kill is not None and since_plant_s >= self.kill[1]:
+            side = self.kill[0]
+            pids = hosts.kill_side(side)
+            self.kill = None
+            print(f"  two hosts: killed {SIDE_NAMES[side]} at {since_plant_s:.1f} s ({len(pids)} processes)",
+                  flush=True)
         if self.down_at_s is None:
             return
         if self._state == "before" and since_plant_s >= self.down_at_s:
@@ -282,6 +362,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--link-down", default="", metavar="AT_S:DURATION_S",
                         help="with --two-hosts: take the link down AT_S wall seconds after the plant starts, "
                              "for DURATION_S")
+    parser.add_argument("--kill-side", default="", metavar="SIDE:AT_S",
+                        help="with --two-hosts: SIGKILL every process of side a (plant, recorder) or b "
+                             "(estimator, controller) AT_S wall seconds after the plant starts")
     parser.add_argument("--dds-profile", default=None,
                         help="with --two-hosts: Fast DDS XML profile for both sides (default "
                              f"sfc_bringup/config/{PROFILE_FILE}; '' = Fast DDS's defaults)")
@@ -291,10 +374,10 @@ def open_from_args(args):
     """(TwoHosts, FaultPlan) for ``sfc run --two-hosts``, or (None, None) without it. A fault
     option without --two-hosts is a ValueError."""
     if not getattr(args, "two_hosts", False):
-        if getattr(args, "loss", 0.0) or getattr(args, "link_down", ""):
-            raise ValueError("--loss and --link-down need --two-hosts")
+        if getattr(args, "loss", 0.0) or getattr(args, "link_down", "") or getattr(args, "kill_side", ""):
+            raise ValueError("--loss, --link-down and --kill-side need --two-hosts")
         return None, None
-    plan = FaultPlan(args.loss, args.link_down)
+    plan = FaultPlan(args.loss, args.link_down, args.kill_side)
     hosts = TwoHosts(profile=args.dds_profile)
     try:
         plan.start(hosts)

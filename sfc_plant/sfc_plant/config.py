@@ -104,6 +104,11 @@ class PlantNodeConfig:
     exit_linger_s: float = param(
         0.5, "after max_steps: keep the node alive this long so the last messages are delivered",
         lo=0.0, hi=60.0)
+    controller_lost_timeout_s: float = param(
+        60.0, "lockstep: end the run with exit code 4 once the commanding controller, seen on "
+        "/sfc/setpoint before, has been gone from it this many wall seconds (it died, or its host "
+        "is unreachable for longer than the DDS lease); the plant holds its last setpoint meanwhile. "
+        "0 = never", lo=0.0, hi=86400.0)
     steady_max_duration_s: float = param(
         20000.0, "initial_state=steady: simulate at most this long", lo=0.0, hi=1e6)
     authority_key_file: str = param(

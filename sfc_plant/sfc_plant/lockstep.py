@@ -190,6 +190,10 @@ class Exit:
     """The linger is over: stop the linger timer, the node may exit."""
 
 
+#: the plant's exit code when its controller was lost (controller_lost_timeout_s)
+EXIT_CONTROLLER_LOST = 4
+
+
 # ------------------------------------------------------------------------------------------ loop
 class PlantLoop:
     """The plant's stepping logic around a :class:`PlantRunner` (see the module docstring).
@@ -226,6 +230,8 @@ class PlantLoop:
         self.last_hold_reason = ""
         self.phase = "startup"          # startup | running | done
         self.finished = False
+        self.controller_lost = ""        # why the run ended early: the controller was gone
+        self._commander_seen: Optional[float] = None    # wall time it was last on /sfc/setpoint
         # counters (reported on /diagnostics)
         self.misses = 0
         self.held_steps = 0
@@ -594,6 +600,28 @@ class PlantLoop:
             self._window = Counter()
             self._window_last = {}
             self._window_started = now
+        out += self._check_controller(names, allowed[-1], now)
+        return out
+
+    def _check_controller(self, names: Sequence[str], commander: str, now: float) -> List:
+        """Lockstep: once the commanding node, seen on /sfc/setpoint before, has been missing
+        from its publishers for ``controller_lost_timeout_s``, the run ends (exit code
+        :data:`EXIT_CONTROLLER_LOST`): one line saying so, then the usual linger."""
+        out: list = []
+        timeout = self.config.controller_lost_timeout_s
+        if not self.lockstep or timeout <= 0 or self.phase != "running":
+            return out
+        if any(name_matches(n, commander) for n in names):
+            self._commander_seen = now
+        elif self._commander_seen is not None and now - self._commander_seen >= timeout:
+            self.controller_lost = _bounded(
+                f"controller {commander!r} lost: gone from /sfc/setpoint for {now - self._commander_seen:.1f} s "
+                f"(controller_lost_timeout_s {timeout:g}) at step {self.runner.step}, t={self.runner.t_s:.1f} s "
+                f"(misses {self.misses}, the setpoint {self.runner.applied.as_ml_min()} held)", MAX_MESSAGE_CHARS)
+            self.phase = "done"
+            self._emit(out, Log("warn", f"{self.controller_lost}; ending the run (exit code "
+                                        f"{EXIT_CONTROLLER_LOST})"))
+            self._emit(out, Finish(max(self.config.exit_linger_s, 1e-3)))
         return out
 
     def on_linger_done(self) -> List:

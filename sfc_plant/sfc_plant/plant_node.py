@@ -358,6 +358,7 @@ class PlantNode(Node):
 def main(args=None):
     # bad configuration: one clear line, no traceback
     return run_node(PlantNode, "sfc_plant", args, hard_exit=True, until=lambda node: node.finished,
+                    result=lambda node: ls.EXIT_CONTROLLER_LOST if node.loop.controller_lost else 0,
                     config_errors=(ValueError, FileNotFoundError, TypeError, KeyError,
                                    ParameterException, KeyFileError))
 

@@ -120,7 +120,8 @@ def run_node(node_factory: Callable[[], "rclpy.node.Node"], name_for_errors: str
 def _run(node_factory, name_for_errors: str, args=None, executor=None, *, signals: _Signals,
          config_errors: tuple = (ValueError,), error_prefix: str = "configuration error: ",
          until: Optional[Callable] = None, body: Optional[Callable] = None,
-         run_errors: tuple = (), on_exit: Optional[Callable] = None) -> int:
+         run_errors: tuple = (), on_exit: Optional[Callable] = None,
+         result: Optional[Callable] = None) -> int:
     """Run one node; returns the process exit code.
 
     node_factory   zero-argument callable building the node (after ``rclpy.init(args=args)``)
@@ -136,6 +137,8 @@ def _run(node_factory, name_for_errors: str, args=None, executor=None, *, signal
     run_errors     exceptions of the spin / body / on_exit reported like config_errors (exit 2)
     on_exit        optional ``on_exit(node)`` called before the node is destroyed (e.g. to
                    finalise a file); runs with the ROS context still valid
+    result         optional ``result(node) -> int``: the exit code once ``until`` ended the spin
+                   (e.g. the plant's 4 when it lost its controller)
     """
     node = None
     ex = None
@@ -185,6 +188,8 @@ def _run(node_factory, name_for_errors: str, args=None, executor=None, *, signal
             while (not signals.stop_requested and rclpy.ok()
                    and (until is None or not until(node))):
                 ex.spin_once(timeout_sec=0.1)
+            if result is not None and until is not None and until(node):
+                rc = int(result(node) or 0)
     except run_errors as exc:
         signals.phase = "teardown"
         print(f"{name_for_errors}: {error_prefix}{exc}", file=sys.stderr)
