@@ -135,14 +135,17 @@ def test_stale_namespace_sweep():
             subprocess.run(["ip", "netns", "delete", ns], capture_output=True)
 
 
-def test_lockstep_loop_across_the_link_each_node_in_its_namespace(ros_domain):
+@pytest.mark.parametrize("discovery", two_hosts.DISCOVERY)
+def test_lockstep_loop_across_the_link_each_node_in_its_namespace(ros_domain, discovery):
     """plant (A) -> estimator, responder (B) -> plant: every step answered across the veth, each
-    process in its side's namespace with UDPv4 only and the shipped profile read without error."""
+    process in its side's namespace with UDPv4 only and the shipped profile read without error;
+    discovery by multicast on the subnet or by static unicast peers. The UDP ports the nodes bind
+    are those of the RTPS port formula (docs/deployment.md)."""
     from sfc_cli.bench_graph import PLANT_COMMON, _plant_report
     from sfc_ros.launcher import Graph
 
     logs = tempfile.mkdtemp(prefix="sfc-two-hosts-")
-    with two_hosts.TwoHosts() as hosts, Graph(ros_domain, logs) as graph:
+    with two_hosts.TwoHosts(discovery=discovery) as hosts, Graph(ros_domain, logs) as graph:
         est = graph.start("estimator", "sfc_estimator", "estimator_node", {"use_sim_time": True},
                           params_files=[str(bringup_file("config", "estimator.yaml"))],
                           **hosts.placement("estimator"))
@@ -151,7 +154,7 @@ def test_lockstep_loop_across_the_link_each_node_in_its_namespace(ros_domain):
                            **hosts.placement("responder"))
         plant = graph.start("plant", "sfc_plant", "plant_node",
                             dict(PLANT_COMMON, max_steps=20, mode="lockstep", lockstep_timeout_s=30.0,
-                                 startup_timeout_s=120.0),
+                                 startup_timeout_s=120.0, startup_min_input_subscribers=1),
                             params_files=[str(bringup_file("config", "plant.yaml"))],
                             **hosts.placement("plant"))
         for node, side in ((est, "b"), (resp, "b"), (plant, "a")):
@@ -162,13 +165,23 @@ def test_lockstep_loop_across_the_link_each_node_in_its_namespace(ros_domain):
             assert os.stat(f"/proc/{node.pid}/ns/net").st_ino == wanted
             environ = open(f"/proc/{node.pid}/environ", "rb").read().split(b"\0")
             assert b"FASTDDS_BUILTIN_TRANSPORTS=UDPv4" in environ
-            assert b"ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET" in environ
+            assert (b"ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET" in environ if discovery == "subnet" else
+                    b"ROS_STATIC_PEERS=" + two_hosts.ADDRESSES["a" if side == "b" else "b"].encode() in environ)
         report = _plant_report(plant, 300)
+        bound = subprocess.run(["ip", "netns", "exec", hosts.ns["b"], "ss", "-uln"], capture_output=True,
+                               text=True).stdout
         stats = subprocess.run(["ip", "-n", hosts.ns["a"], "-s", "-o", "link", "show", hosts.dev["a"]],
                                capture_output=True, text=True, check=True).stdout
     assert report["steps"] == 20 and report["misses"] == 0, plant.tail()
     rx_bytes = int(stats.split("RX:")[1].split("\\")[1].split()[0])
     assert rx_bytes > 10_000, stats                 # the answers did come over the veth
+    if bound:   # host B: two participants (estimator, responder), ids 0 and 1
+        ports = two_hosts.rtps_ports(ros_domain, 2)
+        listening = {int(line.split()[3].rsplit(":", 1)[1]) for line in bound.splitlines()[1:] if line.split()}
+        wanted = set(ports["discovery_unicast"] + ports["user_unicast"])
+        if discovery == "subnet":
+            wanted.add(ports["discovery_multicast"])
+        assert wanted <= listening, (sorted(wanted), sorted(listening))
     for node in graph.nodes:
         assert "XMLPARSER" not in node.output(), node.tail()
 
@@ -202,6 +215,14 @@ def test_thirty_percent_loss_both_ways_misses_no_step(tmp_path, ros_domain, one_
     assert "misses 0, refused 0" in node_logs(out)["plant.log"]
 
 
+def test_rtps_ports_follow_the_well_known_formula():
+    assert two_hosts.rtps_ports(0, 2) == {"discovery_multicast": 7400, "user_multicast": 7401,
+                                          "discovery_unicast": [7410, 7412], "user_unicast": [7411, 7413]}
+    assert two_hosts.rtps_ports(42, 1)["discovery_multicast"] == 7400 + 250 * 42
+    with pytest.raises(ValueError):
+        two_hosts.rtps_ports(233, 1)
+
+
 def test_fault_options_need_two_hosts(tmp_path):
     proc = subprocess.run([SFC, "run", "--loss", "10", "--out", str(tmp_path / "x")],
                           capture_output=True, text=True, timeout=120)
@@ -217,3 +238,84 @@ def test_full_case_study_1_across_two_hosts_equals_one_host(tmp_path, ros_domain
     sfc_run(one, ros_domain, steps=150, switch=35)
     sfc_run(two, ros_domain, "--two-hosts", steps=150, switch=35)
     assert series(two, "/sfc/plant/applied_setpoint", APPLIED) == series(one, "/sfc/plant/applied_setpoint", APPLIED)
+
+
+@pytest.mark.slow
+def test_link_down_20s_holds_then_resumes_and_loses_nothing(tmp_path, ros_domain):
+    """The link down for 20 s mid-run: the plant holds (misses counted, the steps marked held),
+    the loop resumes once the link is back (the MPC commands again, no fallback), and the bag
+    misses nothing: every step's outlet, NARX state and applied setpoint, a controller setpoint
+    for every step but the held ones (the 30 s participant lease of the profile keeps both
+    sides matched, so what was sent meanwhile arrives afterwards)."""
+    out = str(tmp_path / "down")
+    proc, kpis = sfc_run(out, ros_domain, "--two-hosts", "--link-down", "6:20", "--allow-holds", steps=60,
+                         switch=35)
+    assert "link down at" in proc.stdout and "link up again at" in proc.stdout
+    assert kpis["complete"] is True and kpis["missing"] == {}, kpis
+    applied = series(out, "/sfc/plant/applied_setpoint", APPLIED)
+    held = [r[0] for r in applied if r[-1]]
+    misses = int(node_logs(out)["plant.log"].split("(misses ")[1].split(",")[0])
+    assert held and len(held) == misses == kpis["applied_hold_steps"], (held, misses)
+    assert held == list(range(held[0], held[0] + len(held))), "the held steps are the outage's, in a row"
+    after = [r for r in applied if r[0] > held[-1]]
+    assert after and all(r[4] == "mpc" and not r[-1] for r in after), "the loop resumed"
+    assert kpis["fallbacks"] == 0
+    steps = [s for (s,) in series(out, "/sfc/estimator/narx_state", ("step",))]
+    assert sorted(set(steps)) == [r[0] for r in applied], "a NARX state for every step, held ones included"
+
+
+@pytest.mark.slow
+def test_host_b_killed_the_plant_says_so_and_ends_with_exit_4(tmp_path, ros_domain):
+    """Host B's processes (estimator, MPC) SIGKILLed mid-run: the plant holds, then, its controller
+    gone from /sfc/setpoint for controller_lost_timeout_s after the DDS lease, says so and ends
+    with exit code 4; sfc run says the same and ends with 4; the recorder's bag is finalised."""
+    out = str(tmp_path / "kill_b")
+    proc, _ = sfc_run(out, ros_domain, "--two-hosts", "--kill-side", "b:20", "--allow-holds", steps=150,
+                      switch=35, check=False)
+    assert proc.returncode == 4, proc.stdout[-2000:] + proc.stderr[-2000:]
+    assert "killed host B" in proc.stdout
+    assert "controller 'sfc_mpc_node' lost" in proc.stderr and "exit code 4" in proc.stderr
+    from sfc_bags.reader import open_bag
+
+    applied = series(out, "/sfc/plant/applied_setpoint", APPLIED)
+    assert applied and applied[-1][-1] is True                        # the last steps held
+    assert open_bag(out).message_count() > 0
+
+
+@pytest.mark.slow
+def test_host_a_killed_host_b_sees_the_plant_leave(ros_domain):
+    """Host A's processes (the plant) SIGKILLed: host B's graph loses the plant once its DDS
+    lease runs out; the estimator and the responder keep waiting and stop cleanly (exit 0)."""
+    import threading
+
+    from sfc_cli.bench_graph import PLANT_COMMON
+    from sfc_ros.launcher import Graph
+
+    logs = tempfile.mkdtemp(prefix="sfc-two-hosts-kill-a-")
+    with two_hosts.TwoHosts() as hosts, Graph(ros_domain, logs) as graph:
+        graph.start("estimator", "sfc_estimator", "estimator_node", {"use_sim_time": True},
+                    params_files=[str(bringup_file("config", "estimator.yaml"))], **hosts.placement("estimator"))
+        graph.start("responder", "sfc_testing", "responder",
+                    {"trigger": "narx_state", "source": "mpc", "use_sim_time": True}, **hosts.placement("responder"))
+        plant = graph.start("plant", "sfc_plant", "plant_node",
+                            dict(PLANT_COMMON, max_steps=0, mode="lockstep", lockstep_timeout_s=2.0,
+                                 startup_timeout_s=120.0),
+                            params_files=[str(bringup_file("config", "plant.yaml"))], **hosts.placement("plant"))
+        seen = {}
+        probe = threading.Thread(target=lambda: seen.update(
+            gone_s=hosts.wait_node_gone(ros_domain, "sfc_plant", timeout_s=240.0)))
+        probe.start()
+        deadline = time.monotonic() + 120
+        while "plant ready" not in plant.output() and time.monotonic() < deadline:
+            time.sleep(0.5)
+        time.sleep(8.0)                       # stepping, and seen from host B
+        assert plant.alive() and not seen, plant.tail()
+        killed = hosts.kill_side("a")
+        t_kill = time.monotonic()
+        probe.join(timeout=300)
+        assert plant.pid in killed and plant.wait(timeout=10) == -9
+        assert "gone_s" in seen, "host B never saw the plant leave"
+        lease = time.monotonic() - t_kill
+        codes = graph.stop()
+    assert 0 < lease < 120
+    assert codes["estimator"] == 0 and codes["responder"] == 0, codes

@@ -32,8 +32,8 @@
       <times>
         <!-- the first heartbeat after a sample: at once -->
         <initialHeartbeatDelay><sec>0</sec><nanosec>0</nanosec></initialHeartbeatDelay>
-        <!-- while samples are unacknowledged: every 20 ms (default 3 s) -->
-        <heartbeatPeriod><sec>0</sec><nanosec>20000000</nanosec></heartbeatPeriod>
+        <!-- while samples are unacknowledged: every 5 ms (default 3 s) -->
+        <heartbeatPeriod><sec>0</sec><nanosec>5000000</nanosec></heartbeatPeriod>
         <!-- answer a NACK at once (default 5 ms) -->
         <nackResponseDelay><sec>0</sec><nanosec>0</nanosec></nackResponseDelay>
       </times>

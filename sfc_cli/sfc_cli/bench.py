@@ -17,6 +17,7 @@ MODULES = (
     "sfc_cli.bench_setup",
     "sfc_plant.sim.bench",
     "sfc_cli.bench_graph",
+    "sfc_cli.bench_two_hosts",
     "sfc_cli.bench_authority",
     "sfc_cli.bench_bags",
     "sfc_cli.bench_soak",

@@ -47,7 +47,27 @@ HOST_OF_ROLE = {"plant": "a", "recorder": "a", "bridge": "a",
                 "estimator": "b", "mpc": "b", "open_loop": "b", "responder": "b"}
 #: the Fast DDS profile shipped for the link (FASTDDS_DEFAULT_PROFILES_FILE on both sides)
 PROFILE_FILE = "fastdds_two_hosts.xml"
+#: how the two sides find each other (TwoHosts(discovery=...), sfc run --discovery)
+DISCOVERY = ("subnet", "static")
 SIDE_NAMES = {"a": "host A (plant, recorder)", "b": "host B (estimator, controller)"}
+
+
+#: the RTPS well-known port formula (the DDS interoperability standard, Fast DDS's defaults):
+#: port base PB, domain gain DG, participant gain PG, offsets d0 .. d3
+PB, DG, PG, D0, D1, D2, D3 = 7400, 250, 2, 0, 10, 1, 11
+
+
+def rtps_ports(domain_id: int, participants: int) -> dict:
+    """The UDP ports a DDS domain uses on a host with ``participants`` participants (each ROS 2
+    node process is one; the i-th one on a host takes participant id i): discovery multicast
+    (SPDP, every host), user multicast, and per participant its discovery (metatraffic) and user
+    unicast ports. What a firewall between the hosts must let in (docs/deployment.md)."""
+    if not 0 <= int(domain_id) <= 232:
+        raise ValueError(f"ROS_DOMAIN_ID {domain_id} outside 0..232")
+    base = PB + DG * int(domain_id)
+    return {"discovery_multicast": base + D0, "user_multicast": base + D2,
+            "discovery_unicast": [base + D1 + PG * i for i in range(int(participants))],
+            "user_unicast": [base + D3 + PG * i for i in range(int(participants))]}
 
 
 def default_profile() -> str:
@@ -99,9 +119,11 @@ class TwoHosts:
     """Two network namespaces joined by a veth pair (see the module docstring); a context manager.
 
     ``profile``: the Fast DDS XML profile file both sides load (None: the shipped one, '': none).
+    ``discovery``: "subnet" (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET, multicast announcements on the
+    link) or "static" (LOCALHOST and ROS_STATIC_PEERS = the other side's address: unicast only).
     """
 
-    def __init__(self, profile: Optional[str] = None):
+    def __init__(self, profile: Optional[str] = None, discovery: str = "subnet"):
         why = unavailable()
         if why:
             raise RuntimeError(f"two hosts: {why}")
@@ -110,6 +132,9 @@ class TwoHosts:
         self.ns = {side: f"{NS_PREFIX}{tag}-{side}" for side in "ab"}
         short = tag.split("-")[1]
         self.dev = {side: f"s2h{short}{side}" for side in "ab"}   # interface names: <= 15 chars
+        if discovery not in DISCOVERY:
+            raise ValueError(f"discovery {discovery!r}: one of {', '.join(DISCOVERY)}")
+        self.discovery = discovery
         self.profile = default_profile() if profile is None else profile
         self.loss_pct = 0.0
         self.link_is_up = False
@@ -207,7 +232,12 @@ class TwoHosts:
             raise KeyError(f"two hosts: no side for the role {role!r}") from None
 
     def env(self, side: str) -> dict:
-        env = {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4", "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}
+        env = {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
+        if self.discovery == "static":
+            env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+                       ROS_STATIC_PEERS=ADDRESSES["b" if side == "a" else "a"])
+        else:
+            env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
         if self.profile:   # Fast DDS 2.x (Jazzy) reads the first, 3.x the second
             env["FASTRTPS_DEFAULT_PROFILES_FILE"] = env["FASTDDS_DEFAULT_PROFILES_FILE"] = self.profile
         return env
@@ -232,7 +262,8 @@ class TwoHosts:
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p and os.path.isdir(p)),
                    **self.env(side))
         env.pop("ROS_LOCALHOST_ONLY", None)
-        code = ("import json, sys\nfrom sfc_cli import two_hosts\n"
+        code = ("import json, os, sys\nfrom sfc_cli import two_hosts\n"
+                "two_hosts.PROBE_RANGE = os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']\n"
                 "try:\n print(json.dumps(getattr(two_hosts, sys.argv[1])(**json.loads(sys.argv[2]))))\n"
                 "except TimeoutError as exc:\n print(exc, file=sys.stderr); sys.exit(3)\n")
         proc = subprocess.run(["ip", "netns", "exec", self.ns[side], sys.executable, "-c", code, function,
@@ -270,10 +301,14 @@ class TwoHosts:
         return pids
 
 
+#: the discovery range of a probe process (its side's; set by TwoHosts._probe)
+PROBE_RANGE = "SUBNET"
+
+
 def _probe_subscribers(domain: int, wanted: dict, timeout: float) -> dict:
     from sfc_ros.launcher import wait_for_subscribers
 
-    return wait_for_subscribers(domain, wanted, timeout, discovery_range="SUBNET")
+    return wait_for_subscribers(domain, wanted, timeout, discovery_range=PROBE_RANGE)
 
 
 def _probe_node_gone(domain: int, node: str, timeout: float) -> float:
@@ -365,6 +400,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--kill-side", default="", metavar="SIDE:AT_S",
                         help="with --two-hosts: SIGKILL every process of side a (plant, recorder) or b "
                              "(estimator, controller) AT_S wall seconds after the plant starts")
+    parser.add_argument("--discovery", choices=DISCOVERY, default="subnet",
+                        help="with --two-hosts: subnet (multicast announcements on the link) or static "
+                             "(ROS_STATIC_PEERS: unicast to the other side's address only)")
     parser.add_argument("--dds-profile", default=None,
                         help="with --two-hosts: Fast DDS XML profile for both sides (default "
                              f"sfc_bringup/config/{PROFILE_FILE}; '' = Fast DDS's defaults)")
@@ -378,7 +416,7 @@ def open_from_args(args):
             raise ValueError("--loss, --link-down and --kill-side need --two-hosts")
         return None, None
     plan = FaultPlan(args.loss, args.link_down, args.kill_side)
-    hosts = TwoHosts(profile=args.dds_profile)
+    hosts = TwoHosts(profile=args.dds_profile, discovery=args.discovery)
     try:
         plan.start(hosts)
     except BaseException:

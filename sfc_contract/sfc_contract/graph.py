@@ -142,6 +142,9 @@ def closed_loop_graph(scenario: Scenario, model_kind: str, *, model_path: str = 
                  startup_min_outlet_subscribers=1 + listeners,
                  startup_min_setpoint_publishers=1,
                  startup_min_diagnostics_subscribers=listeners,
+                 # the same readers on the estimator's inputs, matched (on a lossy link to another
+                 # host endpoints match seconds apart; docs/deployment.md)
+                 startup_min_input_subscribers=1 + listeners,
                  startup_timeout_s=STARTUP_TIMEOUT_S, startup_settle_s=STARTUP_SETTLE_S,
                  exit_linger_s=EXIT_LINGER_S,
                  authority_key_file=authority_key_file,

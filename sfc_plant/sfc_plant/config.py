@@ -96,6 +96,10 @@ class PlantNodeConfig:
         0, "wait (up to startup_timeout_s) for this many /sfc/mpc/diagnostics subscribers before "
         "publishing step 0 (a recorder subscribes to the topic once the controller created it)",
         lo=0, hi=1000)
+    startup_min_input_subscribers: int = param(
+        0, "wait (up to startup_timeout_s) until /sfc/plant/applied_setpoint and /sfc/plant/feed (the "
+        "estimator's inputs besides the outlet) each have this many matched subscribers before "
+        "publishing step 0 (across a lossy link endpoints match seconds apart)", lo=0, hi=1000)
     startup_timeout_s: float = param(
         30.0, "longest wall wait for the startup_min_* conditions", lo=0.0, hi=3600.0)
     startup_settle_s: float = param(

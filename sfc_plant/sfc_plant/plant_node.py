@@ -174,8 +174,14 @@ class PlantNode(Node):
             wanted = (self.config.authority_controller if self.loop.command_mode == "controller"
                       else self.config.authority_operator)
             publishers = sum(ls.name_matches(n, wanted) for n in self._setpoint_publishers())
-        self.loop.on_startup_tick(self.pub_outlet.get_subscription_count(), publishers,
-                                  self.count_subscribers(topics.MPC_DIAGNOSTICS))
+        # and matched with this reader: the graph can show a publisher whose endpoint is not matched
+        # yet (on a lossy link to another host, seconds later), whose answers would come too late
+        publishers = min(publishers, self.sub_setpoint.get_publisher_count())
+        outlet = self.pub_outlet.get_subscription_count()
+        inputs = min(self.pub_applied.get_subscription_count(), self.pub_feed.get_subscription_count())
+        if inputs < self.config.startup_min_input_subscribers:
+            outlet = 0      # not ready: as if the outlet had no subscriber yet
+        self.loop.on_startup_tick(outlet, publishers, self.count_subscribers(topics.MPC_DIAGNOSTICS))
 
     def _on_report_tick(self):
         self.loop.on_report_tick(self._setpoint_publishers())
