@@ -116,8 +116,9 @@ def test_sigkill_of_the_recorder_loses_at_most_one_control_step(tmp_path, ros_do
         def start(name, role=None, **extra):
             return graph.start_spec(spec.node(role or name), name=name, hold_signals=False, **extra)
 
-        victim = start("recorder")
-        start("reference", "recorder", output_dir=str(reference))
+        # receive-time log times here (sfc run records in sim time): compared with the kill's
+        victim = start("recorder", use_sim_time=False)
+        start("reference", "recorder", output_dir=str(reference), use_sim_time=False)
         start("estimator")
         start("mpc")
         plant = start("plant")

@@ -2,9 +2,13 @@
 
 Subscriptions are raw (serialized CDR, no deserialisation) and created as topics appear (graph
 polled every ``discovery_period_s``); their QoS adapts to the publishers (reliable / transient local
-only when every publisher offers it).  ``/clock`` is recorded like any topic; the recorder itself
-runs on wall time (log time = receive time, as rosbag2).  SIGINT/SIGTERM finalise the bag (further
-signals during the finalisation are ignored: sfc_ros.run).
+only when every publisher offers it).  ``/clock`` is recorded like any topic. Log time: the receive time
+(wall clock, as rosbag2), or with ``use_sim_time:=true`` (as ``ros2 bag record --use-sim-time``;
+``sfc run`` and the launch file set it) the latest ``/clock`` received before the message
+(:mod:`sfc_bags.simtime`), so the bag plays in the plant's time; the publish time stays the
+sender's wall clock either way. The recorder's own timers run on the steady clock.
+SIGINT/SIGTERM finalise the bag (further signals during the finalisation are ignored:
+sfc_ros.run).
 
 Under load (e.g. thousands of setpoints a second from another publisher) every topic keeps its
 own subscription in its own callback group, and a callback takes what has queued up on its topic
@@ -30,6 +34,7 @@ from sfc_ros.startup import guard_imports, quiet_exit
 guard_imports()   # a SIGINT / SIGTERM during the imports: exit 0, no traceback
 try:
     from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+    from rclpy.clock import Clock, ClockType
     from rclpy.exceptions import ParameterException
     from rclpy.node import Node
 
@@ -40,6 +45,7 @@ try:
 
     from .config import RecorderConfig
     from .rosutil import import_msg_type, qos_to_dict, subscription_qos
+    from .simtime import SimLogTime, clock_ns
     from .writer import BagWriteError, BagWriter
 except KeyboardInterrupt:  # pragma: no cover - timing dependent
     quiet_exit()
@@ -76,11 +82,16 @@ class RecorderNode(Node):
         self._skipped: set[str] = set()
         self._closed = False
         self.received = 0
+        # log time: receive time, or with use_sim_time the latest /clock (sfc_bags.simtime)
+        self.sim = SimLogTime() if self.get_parameter("use_sim_time").value else None
         self._timer_group = MutuallyExclusiveCallbackGroup()
-        self.create_timer(cfg.discovery_period_s, self.discover, callback_group=self._timer_group)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)    # not sim time: /clock jumps or stops
+        self.create_timer(cfg.discovery_period_s, self.discover, callback_group=self._timer_group,
+                          clock=steady)
         self.create_timer(min(0.1, cfg.flush_interval_s / 2), self._flush_tick,
-                          callback_group=self._timer_group)
-        self.get_logger().info(f"recording into {self.writer.bag_dir}")
+                          callback_group=self._timer_group, clock=steady)
+        self.get_logger().info(f"recording into {self.writer.bag_dir} (log time: "
+                               f"{'/clock, sim time' if self.sim else 'receive time'})")
         self.discover()
 
     def wanted(self, name: str) -> bool:
@@ -137,13 +148,53 @@ class RecorderNode(Node):
 
     def _record(self, name: str, data, info) -> None:
         now = time.time_ns()
-        # log time = when the middleware received the sample (not when the executor got to it),
-        # so the bag keeps the arrival order across topics even if this process lags
+        # receive time = when the middleware received the sample (not when the executor got to
+        # it), so the bag keeps the arrival order across topics even if this process lags
         recv = info.get("received_timestamp") or 0
         log_time = recv if 0 < recv <= now and now - recv < 60_000_000_000 else now
         self.received += 1
-        self.writer.write(name, data, log_time, publish_time_ns=info.get("source_timestamp") or now,
-                          sequence=info.get("publication_sequence_number", 0) or 0)
+        publish = info.get("source_timestamp") or now
+        seq = info.get("publication_sequence_number", 0) or 0
+        if self.sim is not None:
+            if name == CLOCK:
+                self._take_clock(data, log_time, publish, seq)
+                return
+            self._take_pending_clock()
+            sim = self.sim.time_of(log_time)
+            if sim is None:                      # before the run's first /clock
+                if self.sim.hold((name, bytes(data), publish, seq)):
+                    return
+                sim = 0
+            log_time = sim
+        self.writer.write(name, data, log_time, publish_time_ns=publish, sequence=seq)
+
+    def _take_clock(self, data, recv_ns: int, publish: int, seq: int) -> None:
+        try:
+            sim = clock_ns(data)
+        except ValueError:
+            sim = self.sim.time_of(recv_ns) or 0
+        first = not self.sim.started
+        self.sim.clock(recv_ns, sim)
+        if first:     # what came before the first /clock starts the bag with it
+            for name, held, p, s in self.sim.release():
+                self.writer.write(name, held, sim, publish_time_ns=p, sequence=s)
+        self.writer.write(CLOCK, data, sim, publish_time_ns=publish, sequence=seq)
+
+    def _take_pending_clock(self) -> None:
+        """Take the /clock samples already delivered (their callback may come after this one's),
+        so a message is stamped with the latest /clock that arrived before it."""
+        sub = self._subs.get(CLOCK)
+        if sub is None:
+            return
+        with sub.handle:
+            while (got := sub.handle.take_message(sub.msg_type, True)) is not None:
+                data, info = got
+                now = time.time_ns()
+                recv = info.get("received_timestamp") or 0
+                recv = recv if 0 < recv <= now and now - recv < 60_000_000_000 else now
+                self.received += 1
+                self._take_clock(data, recv, info.get("source_timestamp") or now,
+                                 info.get("publication_sequence_number", 0) or 0)
 
     def _callback_for(self, name: str, msg_type, holder: list):
         record = self._record
@@ -180,6 +231,9 @@ class RecorderNode(Node):
             return
         if self.writer.failed is None:
             self._drain_all()
+            if self.sim is not None and self.sim.held:   # no /clock came: receive order, time 0
+                for name, held, p, seq in self.sim.release():
+                    self.writer.write(name, held, 0, publish_time_ns=p, sequence=seq)
         self._closed = True
         for sub in self._subs.values():
             self.destroy_subscription(sub)

@@ -158,7 +158,9 @@ def closed_loop_graph(scenario: Scenario, model_kind: str, *, model_path: str = 
         ctrl["plan_steps"] = scenario.control_steps
     values = {
         "bridge": {"port": int(live_port), "address": live_address},
-        "recorder": {"output_dir": output_dir},
+        # log time = the plant's /clock (as ros2 bag record --use-sim-time): a bag plays in the
+        # plant's time, like the live view (sfc_foxglove/README.md, "Which time")
+        "recorder": {"output_dir": output_dir, "use_sim_time": True},
         "estimator": {"use_sim_time": True, "sample_time_s": float(scenario.sample_time_s)},
         controller: ctrl,
         "plant": plant,

@@ -2,9 +2,9 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 8664883365
+    nanoseconds: 7650000000000
   starting_time:
-    nanoseconds_since_epoch: 1797224354079962827
+    nanoseconds_since_epoch: 1140000000000
   message_count: 1685
   topics_with_message_count:
   - topic_metadata:
@@ -249,12 +249,14 @@ rosbag2_bagfile_information:
   files:
   - path: reference_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797224354079962827
+      nanoseconds_since_epoch: 1140000000000
     duration:
-      nanoseconds: 8664883365
+      nanoseconds: 7650000000000
     message_count: 1685
   custom_data:
     sfc_recorder: sfc_bags.recorder_node
+    sfc_repaired_from: bags/examples/case_study_1_cqr/reference_0.mcap (complete)
+    sfc_log_time: sim time (/clock), rewritten from receive time
     sfc_mcap_chunk_compression: zstd
     sfc_mcap_chunk_size: '262144'
     sfc_finalized: 'true'
