@@ -59,29 +59,67 @@ def test_every_panel_of_the_tree_is_configured_and_known(doc):
     splits(doc["layout"])
 
 
+def test_the_shipped_file_is_what_the_generator_makes(doc):
+    assert doc == json.loads(json.dumps(fl.build_layout()))   # python -m sfc_foxglove.layout --write
+
+
 def test_message_paths_name_contract_topics_and_existing_fields(doc):
+    """Every path names a contract topic and a field of its message; a user script's output
+    names a field the script computes from a field that exists."""
     paths = fl.message_paths(doc)
     assert len(paths) >= 20
     assert set(CONTRACT_TYPES) == set(ALL)
     for pid, text in paths:
-        p = fl.parse_message_path(text)
+        shown = fl.contract_path(text)                              # KeyError: no such script field
+        p = fl.parse_message_path(shown)
         assert p.topic in ALL, f"{pid}: {text}: {p.topic} is not a topic of the contract"
         fl.resolve_path(p, CONTRACT_TYPES[p.topic][0], msg_text)      # KeyError names a missing field
+    for s in fl.SCRIPTS:
+        for out_field, in_field in s.output_fields().items():
+            fl.resolve_path(fl.parse_message_path(f"{s.input_topic}.{in_field}"),
+                            CONTRACT_TYPES[s.input_topic][0], msg_text)
+
+
+def test_user_scripts_read_one_contract_topic_and_publish_their_fields(doc):
+    """The app compiles the scripts (TypeScript): each names its input, its output under
+    /studio_script/, an Output type with every field the plots read, and scales SI to the
+    display unit."""
+    assert set(doc["userNodes"]) == {f"script-{s.name}" for s in fl.SCRIPTS}
+    used = {fl.parse_message_path(t).topic for _pid, t in fl.message_paths(doc)}
+    for s in fl.SCRIPTS:
+        src = doc["userNodes"][f"script-{s.name}"]["sourceCode"]
+        assert doc["userNodes"][f"script-{s.name}"]["name"] == s.name
+        assert f'export const inputs = ["{s.input_topic}"];' in src and s.input_topic in ALL
+        assert f'export const output = "{fl.SCRIPT_PREFIX}{s.name}";' in src and s.output in used
+        for out_field, in_field in s.output_fields().items():
+            assert f"{out_field}:" in src.split("type Output =")[1].split("};")[0], (s.name, out_field)
+            assert f"m.{in_field}" in src
+    assert fl.UM_PER_M == 1e6 and abs(fl.ML_MIN_PER_M3S * 3.3333333e-7 - 20.0) < 1e-5   # 20 mL/min
 
 
 def test_the_layout_shows_what_the_issue_asks_for(doc):
-    named = {text for _pid, text in fl.message_paths(doc)}
+    named = {fl.contract_path(text) for _pid, text in fl.message_paths(doc)}
     for field in ("t_pm_k", "t_tm_k", "c_pm_kgkg", "d10_m", "d50_m", "d90_m"):
         assert f"/sfc/plant/outlet.{field}" in named
     assert "/sfc/mpc/diagnostics.d90_max_m" in named
     for flow in ("q_pm_m3s", "q_air_m3s", "q_tm_m3s"):
         assert {f"/sfc/plant/applied_setpoint.{flow}", f"/sfc/setpoint.{flow}"} <= named
     assert {"/sfc/plant/feed.w_cryst", "/sfc/mpc/diagnostics.solve_time_s", "/sfc/mpc/diagnostics.fallback",
-            "/sfc/plant/psd.counts", "/diagnostics"} <= named
+            "/sfc/plant/psd.counts[:]", "/sfc/plant/applied_setpoint.source",
+            "/sfc/plant/applied_setpoint.held", "/diagnostics"} <= named
     types = {fl.panel_type(pid) for pid in fl.layout_panels(doc)}
     assert {"Plot", "RawMessages", "DiagnosticSummary", "StateTransitions"} <= types
-    psd = [doc["configById"][pid] for pid, text in fl.message_paths(doc) if text == "/sfc/plant/psd.counts"]
-    assert psd[0]["xAxisVal"] == "index"      # the histogram: counts against the bin index
+    psd = [doc["configById"][pid] for pid, text in fl.message_paths(doc)
+           if fl.contract_path(text) == "/sfc/plant/psd.counts[:]"]
+    # the latest histogram against its bin centres
+    assert psd[0]["xAxisVal"] == "currentCustom"
+    assert fl.contract_path(psd[0]["xAxisPath"]["value"]) == "/sfc/plant/psd.bin_edges_m[:]"
+    for pid in fl.layout_panels(doc):       # time plots start at the run's start, y fitted (auto)
+        cfg = doc["configById"][pid]
+        if fl.panel_type(pid) == "Plot" and cfg["xAxisVal"] == "timestamp":
+            assert cfg["minXValue"] == 0 and "followingViewWidth" not in cfg
+            assert "minYValue" not in cfg and "maxYValue" not in cfg
+            assert cfg["lichtblickPanelTitle"]
 
 
 def test_the_layout_is_installed():

@@ -178,3 +178,19 @@ def _arg_text(arg: dict) -> str:
     if preview and preview.get("properties"):
         return "{" + ", ".join(f"{p['name']}: {p.get('value', '')}" for p in preview["properties"]) + "}"
     return str(arg.get("description", ""))
+
+
+
+#: JavaScript: click the first tab / button whose text (a count badge left out) is the argument
+CLICK_TEXT_JS = """(label) => {
+  const all = Array.from(document.querySelectorAll('[role=tab], button'));
+  const el = all.find((e) => e.textContent.trim().replace(/\\d+$/, '').trim() === label);
+  if (!el) return false;
+  el.click();
+  return true;
+}"""
+
+
+def click_text(browser: Browser, label: str) -> bool:
+    """Click the tab or button showing ``label`` (e.g. the app's 'Alerts' sidebar tab)."""
+    return bool(browser.evaluate(f"({CLICK_TEXT_JS})({json.dumps(label)})"))

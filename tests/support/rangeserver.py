@@ -32,6 +32,7 @@ class RangeRequestHandler(SimpleHTTPRequestHandler):
         pass                                # quiet: the tests print what matters
 
     def end_headers(self):
+        self.send_header("Accept-Ranges", "bytes")      # the app looks for it on every answer
         self.send_header("Access-Control-Allow-Origin", "*")
         self.send_header("Access-Control-Allow-Headers", "Range")
         self.send_header("Access-Control-Expose-Headers", "Content-Range, Content-Length, Accept-Ranges")
@@ -71,7 +72,6 @@ class RangeRequestHandler(SimpleHTTPRequestHandler):
             return None
         self.send_response(HTTPStatus.PARTIAL_CONTENT)
         self.send_header("Content-Type", self.guess_type(path))
-        self.send_header("Accept-Ranges", "bytes")
         self.send_header("Content-Range", f"bytes {start}-{end}/{size}")
         self.send_header("Content-Length", str(end - start + 1))
         self.end_headers()
