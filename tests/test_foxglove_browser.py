@@ -1,15 +1,16 @@
 """The live view and a recorded bag as an operator sees them: the shipped layout in the real app
 (Lichtblick's web build, the open-source continuation of Foxglove Studio) in headless Chromium.
 
-One case-study run (`sfc run --live`, recording) feeds both tests: the app connects to the
-bridge with the shipped layout while the run goes on; then it plays the run's bag from a URL
+One case-study run (the graph `sfc run --live` starts, recording) feeds both tests: the app
+connects to the bridge with the shipped layout, the plant starts, the app follows the run; then
+it plays the run's bag from a URL
 (served with HTTP Range support: tests/support/rangeserver.py) to its end. Each asserts from the
 page's text that every plot shows values (its legend carries the latest value of each series),
 that no panel is left waiting ("Waiting for next message", "Waiting for ... messages", "No
 data"), and that the app raised no error alert. The screenshots and the page texts stay in the
 test's output folder (`<tmp>/screens/live.png`, `bag.png` and `.txt`; the path is printed).
 
-Needs the app (../shared/lichtblick-web/lichtblick-web.tgz beside the checkout) and Chromium
+Needs the app (shared/lichtblick-web/lichtblick-web.tgz in the folder beside the checkout) and Chromium
 (Debian: apt-get install chromium); skipped with the reason where either is missing.
 """
 from __future__ import annotations
@@ -18,10 +19,7 @@ import datetime
 import os
 import re
 import shutil
-import subprocess
 import tarfile
-import threading
-import time
 from pathlib import Path
 
 import pytest
@@ -32,8 +30,8 @@ from support.rangeserver import RangeServer
 from sfc_foxglove import layout as fl
 
 APP_TGZ = Path(ROOT).parent / "shared" / "lichtblick-web" / "lichtblick-web.tgz"
-SFC = os.path.join(ROOT, "bin", "sfc")
 STEPS = int(os.environ.get("SFC_BROWSER_STEPS", "100"))     # control steps of the run (case study 1)
+PLANT_SETTLE_S = 45.0
 WAITING = re.compile(r"Waiting for next message|Waiting for .{0,80}? messages|No data", re.S)
 NUMBER = re.compile(r"^-?\d+(\.\d+)?(e[-+]?\d+)?$")
 
@@ -113,32 +111,50 @@ def screens(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def live_run(tmp_path_factory):
-    """`sfc run --live` of case study 1 (recording), its output read by a thread; yields a dict
-    with 'proc', 'url' (the bridge), 'bag', 'lines'."""
-    from sfc_ros.launcher import allocate_domain, release_domain
+    """Case study 1's graph as `sfc run --live` starts it (sfc_contract.graph: bridge, recorder
+    in sim time, estimator, MPC, plant, command authority on), except that the plant -- which
+    starts step 0 -- is started by the test once the app is connected (``start_plant()``): the
+    app then sees the run from its first sample on a loaded machine too. The bridge keeps serving
+    after the plant's last step until the module's tests are done."""
+    from sfc_contract.authority import fresh_key_file
+    from sfc_contract.graph import closed_loop_graph
+    from sfc_contract.scenario import load_scenario
+    from sfc_foxglove.process import start_bridge
+    from sfc_ros.launcher import Graph, allocate_domain, release_domain
 
     tmp = tmp_path_factory.mktemp("live_run")
     domain = allocate_domain()
-    bag = tmp / "run"
-    proc = subprocess.Popen([SFC, "run", "--model", "cqr", "--steps", str(STEPS), "--live", "--live-port", "0",
-                             "--domain-id", str(domain), "--out", str(bag), "--quiet"],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines: list = []
-    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")), daemon=True)
-    reader.start()
-    url, deadline = None, time.monotonic() + 180
-    while url is None and time.monotonic() < deadline and proc.poll() is None:
-        m = next((re.search(r"(ws://127\.0\.0\.1:\d+)", ln) for ln in list(lines) if "live view" in ln), None)
-        url = m.group(1) if m else None
-        time.sleep(0.1)
+    scenario = load_scenario("case_study_1").with_overrides(control_steps=STEPS)
+    spec = closed_loop_graph(scenario, "cqr", output_dir=str(tmp / "run"), record=True, live=True,
+                             live_port=0, authority_key_file=fresh_key_file(str(tmp / "authority.key")))
+    state = {"bag": tmp / "run", "plant": None}
     try:
-        assert url, "".join(lines)[-3000:]
-        yield {"proc": proc, "url": url, "bag": bag, "lines": lines}
+        with Graph(domain, str(tmp / "logs")) as graph:
+            for node in spec.nodes:
+                if node.role == "bridge":
+                    _bridge, state["url"] = start_bridge(graph, **node.parameters)
+                elif node.role != "plant":
+                    graph.start_spec(node)
+
+            def start_plant():
+                # the app subscribes to the plant's topics once the bridge advertises them, i.e.
+                # after the plant has started: a settle time before step 0 lets it see the run
+                # from its start (a budget; nothing here depends on it)
+                if state["plant"] is None:
+                    state["plant"] = graph.start_spec(spec.node("plant"), startup_settle_s=PLANT_SETTLE_S)
+                return state["plant"]
+
+            def finish(timeout_s=900.0):
+                """Wait for the plant's last step; then stop the graph (the recorder last)."""
+                plant = start_plant()
+                assert plant.wait(timeout=timeout_s) == 0, plant.tail()
+                codes = graph.stop(last=spec.stop_last)
+                assert codes.get("recorder") == 0, codes
+                return codes
+
+            state.update(start_plant=start_plant, finish=finish, graph=graph, logs=tmp / "logs")
+            yield state
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-        proc.wait(timeout=120)
-        reader.join(timeout=10)
         release_domain(domain)
 
 
@@ -148,19 +164,24 @@ def test_live_view_in_the_app_shows_every_panel(served, live_run, screens):
     page = f"{url}?ds=foxglove-websocket&ds.url={live_run['url']}&layoutUrl={url}{fl.LAYOUT_NAME}"
     with Browser() as b:
         b.open(page)
+        # connected, the layout installed: the server's name shows, the plot panels are there
+        connected = b.wait_for(lambda: "sfc_foxglove" in b.text() and "Topic graph" in b.text(),
+                               timeout_s=180, poll_s=1.0)
+        b.sleep(5)                                   # the user scripts compiled
+        live_run["start_plant"]()
         found: list = []
 
         def ready():
             found[:] = problems(b.text(), doc, b)
-            return not found or live_run["proc"].poll() is not None
+            return not found
 
-        b.wait_for(ready, timeout_s=240, poll_s=2.0)
+        b.wait_for(ready, timeout_s=300, poll_s=2.0)
         b.sleep(5)                                   # a few more steps drawn
         text = b.screenshot(screens / "live.png")
         left = problems(text, doc, b)
         alerts = list(b.alerts)
         tab = alerts_tab(b, screens / "live_alerts.png")
-    assert live_run["proc"].poll() is None or live_run["proc"].returncode == 0, "".join(live_run["lines"])[-3000:]
+    assert connected, text[:3000]
     assert not left, f"{left}\n--- page text ---\n{text[:4000]}"
     assert not [a for a in alerts if a.level == "error"], alerts
     assert "rror" not in tab, tab
@@ -174,9 +195,9 @@ def test_recorded_bag_played_to_its_end_in_the_app(served, live_run, screens):
     from sfc_bags.reader import open_bag
 
     app, url = served
-    proc = live_run["proc"]
-    assert proc.wait(timeout=900) == 0, "".join(live_run["lines"])[-3000:]
+    live_run["finish"]()
     bag = open_bag(live_run["bag"])
+    assert bag.complete
     mcap = next(live_run["bag"].glob("*.mcap"))
     shutil.copy(mcap, app / "run.mcap")
     end_ns = max(m.log_time_ns for m in bag.messages())

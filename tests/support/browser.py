@@ -76,7 +76,7 @@ class Browser:
                     target = next((t for t in json.load(r) if t["type"] == "page"), None)
             except OSError:
                 time.sleep(0.1)
-        self.ws = connect(target["webSocketDebuggerUrl"], max_size=None, open_timeout=10)
+        self.ws = connect(target["webSocketDebuggerUrl"], max_size=None, open_timeout=10, close_timeout=2)
         self.call("Runtime.enable")
         self.call("Page.enable")
         self.call("Emulation.setDeviceMetricsOverride", width=self.width, height=self.height,
@@ -84,11 +84,11 @@ class Browser:
         return self
 
     def __exit__(self, *exc):
+        self._kill()               # first: a close handshake with a busy page can hang
         try:
             self.ws.close()
-        except Exception:  # noqa: BLE001 - the browser may be gone already
+        except Exception:  # noqa: BLE001 - the browser is gone
             pass
-        self._kill()
 
     def _kill(self):
         if self.proc.poll() is None:
@@ -135,7 +135,10 @@ class Browser:
         return r.get("result", {}).get("value")
 
     def text(self) -> str:
-        return self.evaluate("document.body ? document.body.innerText : ''") or ""
+        """The page's text and, after it, the values of its input fields (the app's playback
+        clock is one), one a line."""
+        return self.evaluate("(document.body ? document.body.innerText : '') + '\\n' + "
+                             "Array.from(document.querySelectorAll('input')).map((i) => i.value).join('\\n')") or ""
 
     def wait_for(self, predicate, timeout_s: float, poll_s: float = 1.0) -> bool:
         """Poll ``predicate()`` until it is true (True) or the time is up (False)."""
