@@ -109,14 +109,15 @@ def sign_verify_cost_us(n: int = 4000) -> tuple[float, float]:
     state, real sfc_interfaces messages, in this process)."""
     from sfc_contract import loop_auth as la
     from sfc_contract.authority import new_key
+    from sfc_contract.narx import INPUT_NAMES, OUTPUT_NAMES
     from sfc_interfaces.msg import NarxState, OutletMeasurement
 
     key = new_key()
     om = OutletMeasurement(step=7, t_pm_k=300.0, t_tm_k=301.0, c_pm_kgkg=0.1, d10_m=1e-4, d50_m=2e-4,
                            d90_m=3e-4, particle_count=1000)
-    sm = NarxState(step=7, lag=4, output_names=["t_pm_k", "t_tm_k", "c_pm_kgkg", "d10_m", "d50_m", "d90_m"],
-                   input_names=["q_pm_m3s", "q_tm_m3s", "q_air_m3s", "w_cryst"], y_history=[0.1] * 24,
-                   u_history=[1e-7] * 16, w_cryst=0.01, valid=True)
+    sm = NarxState(step=7, lag=4, output_names=list(OUTPUT_NAMES), input_names=list(INPUT_NAMES),
+                   y_history=[0.1] * 4 * len(OUTPUT_NAMES), u_history=[1e-7] * 4 * len(INPUT_NAMES), w_cryst=0.01,
+                   valid=True)
     sign, verify = [], []
     for kind, msg, producer in ((la.OUTLET, om, la.PLANT_ID), (la.NARX_STATE, sm, la.ESTIMATOR_ID)):
         signer = la.LoopSigner(key, producer)

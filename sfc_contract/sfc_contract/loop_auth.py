@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from typing import Dict, Iterable, Mapping, Optional, Sequence, Tuple
 
 from sfc_contract.authority import MAX_ID_CHARS, MAX_KEY_FILE_BYTES, MIN_KEY_BYTES, TAG_BYTES, KeyFileError, new_key
+from sfc_contract.narx import OUTPUT_NAMES
 
 #: message types signed by their producers, with the producing node's default signer id
 OUTLET = "OutletMeasurement"
@@ -60,7 +61,7 @@ MPC_ID = "sfc_mpc_node"
 #: the fields each type's tag covers besides step and stamp: (doubles, double arrays, integers, strings,
 #: string arrays), attribute names of the ROS message
 FIELDS: Dict[str, Tuple[Tuple[str, ...], Tuple[str, ...], Tuple[str, ...], Tuple[str, ...], Tuple[str, ...]]] = {
-    OUTLET: (("t_pm_k", "t_tm_k", "c_pm_kgkg", "d10_m", "d50_m", "d90_m"), (), ("particle_count",), (), ()),
+    OUTLET: (tuple(OUTPUT_NAMES), (), ("particle_count",), (), ()),     # the fields are named as the outputs
     FEED: (("w_cryst", "c_in_kgkg", "t_pm_in_k", "t_tm_in_k"), (), (), (), ()),
     APPLIED: (("q_pm_m3s", "q_air_m3s", "q_tm_m3s"), (), ("held", "sequence"), ("source", "controller_id"), ()),
     NARX_STATE: (("w_cryst",), ("y_history", "u_history"), ("lag", "valid"), ("reason",),
