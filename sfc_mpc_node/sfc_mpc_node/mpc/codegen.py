@@ -73,12 +73,7 @@ def generate(functions: Sequence[ca.Function], name: str) -> str:
         cg = ca.CodeGenerator(f"{name}.c", {"with_header": False, "indent": 0})
         for f in functions:
             cg.add(f)
-        cwd = os.getcwd()
-        try:
-            os.chdir(d)
-            cg.generate()
-        finally:
-            os.chdir(cwd)
+        cg.generate(d + os.sep)             # the directory as prefix: no chdir (threads)
         return (Path(d) / f"{name}.c").read_text()
 
 
