@@ -24,8 +24,9 @@ def test_subscription_qos_matches_every_publisher(ros_available):
     # reliable readers keep all (a foreign writer's flood cannot evict a sample), best effort the last N
     from rclpy.qos import HistoryPolicy as H
 
-    assert subscription_qos([rel_tl], 500).history == H.KEEP_ALL
-    assert subscription_qos([rel_vol, be_vol], 10).history == H.KEEP_LAST
+    assert subscription_qos([rel_tl], 500, keep_all=True).history == H.KEEP_ALL        # the recorder's
+    assert subscription_qos([rel_vol, be_vol], 10, keep_all=True).history == H.KEEP_LAST
+    assert subscription_qos([rel_tl], 500).history == H.KEEP_LAST                     # the bridge's
 
 
 def test_qos_dict_round_trip(ros_available):

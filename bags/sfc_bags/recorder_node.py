@@ -136,7 +136,8 @@ class RecorderNode(Node):
                 self.get_logger().error(f"topic {name} ({type_name}) not recorded: {exc}")
                 self._skipped.add(name)
                 continue
-            qos = subscription_qos(pub_qos, self.depth)
+            # reliable readers keep all: a foreign writer's flood cannot evict a producer's sample
+            qos = subscription_qos(pub_qos, self.depth, keep_all=True)
             holder = []
             self._subs[name] = sub = self.create_subscription(
                 msg_type, name, self._callback_for(name, msg_type, holder), qos, raw=True,

@@ -72,10 +72,10 @@ def dict_to_qos(d: dict, depth: int | None = None) -> QoSProfile:
                       liveliness_lease_duration=_dur(d.get("liveliness_lease_duration")))
 
 
-def subscription_qos(publisher_qos: list[QoSProfile], depth: int) -> QoSProfile:
+def subscription_qos(publisher_qos: list[QoSProfile], depth: int, keep_all: bool = False) -> QoSProfile:
     """QoS a recorder subscription needs to match every publisher (rosbag2's adaptation):
-    reliable only if all publishers are reliable, transient local only if all are; reliable ones
-    keep all samples, best-effort ones the last ``depth``."""
+    reliable only if all publishers are reliable, transient local only if all are; with
+    ``keep_all`` (the recorder) reliable ones keep all samples, else the last ``depth``."""
     reliable = bool(publisher_qos) and all(q.reliability == ReliabilityPolicy.RELIABLE
                                            for q in publisher_qos)
     transient = bool(publisher_qos) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL
@@ -84,6 +84,7 @@ def subscription_qos(publisher_qos: list[QoSProfile], depth: int) -> QoSProfile:
     # named like the controller, 2000 msg/s, the recorder stalled 2 s) evicted the controller's sample
     # from the shared history before the recorder took it; keep-all never evicts (a full reader makes
     # the writers resend). Best effort cannot be resent anyway: it keeps the last ``depth``.
-    return QoSProfile(history=HistoryPolicy.KEEP_ALL if reliable else HistoryPolicy.KEEP_LAST, depth=depth,
+    return QoSProfile(history=HistoryPolicy.KEEP_ALL if reliable and keep_all else HistoryPolicy.KEEP_LAST,
+                      depth=depth,
                       reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE)
