@@ -3,14 +3,17 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh &&
 PYTEST := $(ENV) python -m pytest
 
-.PHONY: setup build ros2cli demo case-study-2 lint test test-all bench bench-quick clean
+.PHONY: setup setup-runtime build ros2cli demo case-study-2 lint test test-all bench bench-quick clean
 
-setup:            ## venv + pinned deps + ROS wheel fixes + colcon build (idempotent)
+setup:            ## venv + every pinned dep (runtime + requirements-dev.txt: torch, tests) + ROS wheel fixes + colcon build (idempotent)
 	bash scripts/setup.sh
+
+setup-runtime:    ## the same with the runtime's deps only (requirements.txt: no torch, no test tools); a full setup covers it
+	bash scripts/setup.sh --runtime
 
 build: setup
 
-demo: setup       ## the main job: the paper's case study 1 in closed loop through ROS topics, then its open- vs closed-loop tracking
+demo: setup-runtime  ## the main job: the paper's case study 1 in closed loop through ROS topics, then its open- vs closed-loop tracking
 	$(ENV) bin/sfc sweep --case-study 1
 	$(ENV) bin/sfc sweep --scenario tracking --compare-open-loop --models nn
 

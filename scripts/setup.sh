@@ -1,12 +1,22 @@
 #!/usr/bin/env bash
 # Idempotent setup of sfc on a fresh machine: venv + pinned PyPI dependencies (ROS 2 Jazzy wheels,
-# colcon, numpy, casadi, torch, mcap, rosbags, ...), the ROS wheel fixes (scripts/fix_ros_wheels.py), and
+# colcon, numpy, casadi, mcap, ...; torch and the test tools unless --runtime), the ROS wheel fixes (scripts/fix_ros_wheels.py), and
 # `colcon build` of ros_ws/. Each stage is skipped when its inputs have not changed since the last
 # successful run (a stamp file holds the hash of the inputs), so a second run takes seconds.
 #
-#   scripts/setup.sh            install + build (what `make setup` runs)
+#   scripts/setup.sh            everything: runtime + requirements-dev.txt (torch, do-mpc, dask,
+#                               pytest, ruff, ...) + build (what `make setup` / `make test` run)
+#   scripts/setup.sh --runtime  the runtime only (requirements.txt: the graph, sfc run / sweep /
+#                               analyze, make demo; no torch) + build (what `make demo` runs)
 #   SFC_FORCE=1 scripts/setup.sh  redo every stage
+# A full install satisfies --runtime (no second pip run); --runtime after it changes nothing.
 set -euo pipefail
+PROFILE=dev
+case "${1:-}" in
+  "") ;;
+  --runtime) PROFILE=runtime ;;
+  *) echo "setup: unknown argument '$1' (scripts/setup.sh [--runtime])" >&2; exit 2 ;;
+esac
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="${SFC_VENV:-$ROOT/.venv}"
 STAMPS="$VENV/.sfc-stamps"
@@ -34,16 +44,26 @@ if [ ! -x "$VENV/bin/python" ]; then
   rm -rf "$STAMPS"
 fi
 
-# 2. pinned dependencies
+# 2. pinned dependencies: the runtime (stamp deps) and, unless --runtime, the rest (stamp deps-dev,
+#    which holds for the runtime too)
 deps_hash="$(hash_of requirements.txt constraints.txt)"
-if ! stage_ok deps "$deps_hash"; then
-  log "installing pinned dependencies (first run downloads ~6 GB, torch included)"
+dev_hash="$(hash_of requirements.txt requirements-dev.txt constraints.txt)"
+pip_install() {
   "$VENV/bin/python" -m pip install -q --disable-pip-version-check pip==26.3 setuptools==79.0.1 wheel==0.48.0
-  "$VENV/bin/python" -m pip install -q --disable-pip-version-check -r requirements.txt -c constraints.txt
-  stage_done deps "$deps_hash"
+  "$VENV/bin/python" -m pip install -q --disable-pip-version-check -r "$1" -c constraints.txt
   rm -f "$STAMPS/fix" "$STAMPS/build"
+}
+if stage_ok deps-dev "$dev_hash" || { [ "$PROFILE" = runtime ] && stage_ok deps "$deps_hash"; }; then
+  log "dependencies up to date ($( stage_ok deps-dev "$dev_hash" && echo "runtime + dev" || echo runtime))"
+elif [ "$PROFILE" = runtime ]; then
+  log "installing the runtime's pinned dependencies (requirements.txt: no torch; ~1.3 GB)"
+  pip_install requirements.txt
+  stage_done deps "$deps_hash"
 else
-  log "dependencies up to date"
+  log "installing every pinned dependency (requirements-dev.txt: first run downloads ~6 GB, torch included)"
+  pip_install requirements-dev.txt
+  stage_done deps "$deps_hash"
+  stage_done deps-dev "$dev_hash"
 fi
 
 # 3. rewrite the build-machine paths baked into the ROS wheels' CMake exports
