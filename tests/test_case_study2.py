@@ -6,7 +6,6 @@ study in the same directory refused. Bad input: one line, exit 2, within seconds
 killed mid-sweep, and the sweep through the ROS graph (--graph) giving the in-process results."""
 from __future__ import annotations
 
-import csv
 import json
 import os
 import signal
@@ -18,30 +17,12 @@ import time
 import numpy as np
 import pytest
 from conftest import ROOT
+from support.sweep import SFC, rows_of, stats_of, sweep
 
-SFC = os.path.join(ROOT, "bin", "sfc")
 VENV_BIN = os.path.join(ROOT, ".venv", "bin")
 #: 2 sizes x 2 datasets x NN and CQR, tiny datasets, short training, 3 control steps
 TINY = ["--sizes", "200", "400", "--datasets", "2", "--models", "nn", "cqr", "--steps", "3", "--max-epochs", "20"]
 N_TASKS = 4 + 8 + 8
-
-
-def sweep(out_dir, *extra, timeout=300, check=None):
-    cmd = [SFC, "sweep", "--case-study", "2", "--out-dir", str(out_dir), "--no-progress", *extra]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
-    if check is not None:
-        assert proc.returncode == check, f"exit {proc.returncode}\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
-    return proc
-
-
-def rows_of(out_dir) -> list:
-    with open(os.path.join(out_dir, "results.csv"), newline="") as fh:
-        return list(csv.DictReader(fh))
-
-
-def stats_of(out_dir) -> dict:
-    with open(os.path.join(out_dir, "sweep.json")) as fh:
-        return json.load(fh)
 
 
 def records(out_dir) -> dict:
@@ -59,7 +40,7 @@ def records(out_dir) -> dict:
 def code_unchanged(start: dict) -> None:
     """The tasks' sources did not change while the test ran (the keys and the manifest hold their
     digests: an edit in the working tree between two invocations makes them other tasks)."""
-    from sfc_cli.cs2_tasks import code_digests
+    from sfc_cli.cs2_code import code_digests
 
     now = code_digests()
     changed = [k for k in ("generate", "train", "run") if now[k] != start[k]]
@@ -77,8 +58,8 @@ def one_line_exit_2(proc, *needles):
 
 
 def test_tiny_sweep_on_a_local_cluster_reports_failures_and_resumes(tmp_path):
-    from sfc_cli.case_study2 import COLUMNS, dataset_seed, model_seed
-    from sfc_cli.cs2_tasks import code_digests
+    from sfc_cli.cs2_code import code_digests, dataset_seed, model_seed
+    from sfc_cli.cs2_results import COLUMNS
 
     start = code_digests()
     out = tmp_path / "cs2"
@@ -120,7 +101,7 @@ def test_tiny_sweep_on_a_local_cluster_reports_failures_and_resumes(tmp_path):
     assert prov["seed"] == int(ok["dataset_seed"]) and prov["n_narx_samples"] >= int(ok["size"])
     with open(store / ok["artifact"]) as fh:
         art = json.load(fh)
-    from sfc_cli.cs2_tasks import file_sha256
+    from sfc_cli.cs2_code import file_sha256
 
     assert art["provenance"]["dataset_sha256"] == file_sha256(store / ok["dataset"])
     assert art["training"]["seed"] == int(ok["model_seed"]) and art["kind"] == "cqr"
@@ -234,7 +215,7 @@ def test_a_worker_without_the_project_is_refused_before_any_task(tmp_path):
 def test_a_scheduler_without_workers_is_refused_after_the_wait(tmp_path):
     from distributed import LocalCluster
 
-    from sfc_cli.case_study2 import WORKER_WAIT_S
+    from sfc_cli.cs2_cluster import WORKER_WAIT_S
 
     with LocalCluster(n_workers=0, dashboard_address=":0", processes=True) as cluster:
         t0 = time.monotonic()
@@ -324,7 +305,7 @@ def test_graph_sweep_gives_the_inprocess_results(tmp_path):
 
 def test_store_on_a_non_local_fsspec_file_system(tmp_path):
     """The Store's remote branch (pipe / put / get through fsspec), on fsspec's in-memory file system."""
-    from sfc_cli.cs2_tasks import Store
+    from sfc_cli.cs2_store import Store
 
     st = Store("memory://sfc-cs2-test")
     assert not st.local and st.free_bytes() is None
@@ -353,14 +334,17 @@ def test_the_tasks_on_an_fsspec_memory_store(tmp_path):
     """generate -> train -> run called as the workers call them, on a non-local store (fsspec memory
     file system, this process): artifacts and records land there, a second call is a cache hit."""
     from sfc_cli import case_study2 as cs2
-    from sfc_cli.cs2_tasks import TASKS, Store, file_sha256
+    from sfc_cli.cs2_code import code_digests, file_sha256
+    from sfc_cli.cs2_plan import plan, resolve
+    from sfc_cli.cs2_store import Store
+    from sfc_cli.cs2_tasks import TASKS
     from sfc_cli.run import scenario_from_args
 
     url = "memory://sfc-cs2-pipeline"
     args = cs2.build_parser().parse_args(["--sizes", "200", "--datasets", "1", "--models", "nn", "--steps", "3",
                                           "--max-epochs", "10"])
-    digests = cs2.T.code_digests()
-    p = cs2.plan(args, scenario_from_args(args), digests, url)
+    digests = code_digests()
+    p = plan(args, scenario_from_args(args), digests, url)
     g = TASKS["generate"](p["generate"][(200, 0)])
     m = TASKS["train"](p["train"][(200, 0, "nn")], g)
     r = TASKS["run"](p["run"][(200, 0, "nn")], m)
@@ -371,12 +355,13 @@ def test_the_tasks_on_an_fsspec_memory_store(tmp_path):
         assert file_sha256(local) == rec["sha256"]
     assert r["kpis"]["steps"] == 3 and store.exists(r["series"])
     assert not TASKS["run"](p["run"][(200, 0, "nn")], m)["executed"]
-    done = cs2.resolve(store, p)
+    done = resolve(store, p)
     assert len(done["generate"]) == len(done["train"]) == len(done["run"]) == 1
 
 
 def test_seeds_are_distinct_per_size_dataset_and_model():
-    from sfc_cli.case_study2 import PAPER_SIZES, dataset_seed, model_seed
+    from sfc_cli.cs2_code import dataset_seed, model_seed
+    from sfc_cli.cs2_plan import PAPER_SIZES
 
     ds = {dataset_seed(n, r) for n in PAPER_SIZES for r in range(10)}
     assert len(ds) == 240

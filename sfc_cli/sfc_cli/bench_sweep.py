@@ -23,13 +23,18 @@ import tempfile
 import time
 
 from sfc_cli import case_study2 as cs2
+from sfc_cli.cs2_cluster import execute, machine_cores, probe_workers, submit
+from sfc_cli.cs2_code import code_digests
+from sfc_cli.cs2_plan import plan, resolve
+from sfc_cli.cs2_store import Store
+from sfc_cli.main import ROOT
 
 #: the fixed grid of the closed-loops-per-hour figures
 BENCH_SIZE = 1000
 
 
 def _cache_dir() -> str:
-    return os.path.join(cs2.ROOT, "out", "bench_sweep_cache")
+    return os.path.join(ROOT, "out", "bench_sweep_cache")
 
 
 def _plan(store: str, datasets: int):
@@ -37,8 +42,8 @@ def _plan(store: str, datasets: int):
 
     args = cs2.build_parser().parse_args(["--sizes", str(BENCH_SIZE), "--datasets", str(datasets),
                                           "--out-dir", store])
-    digests = cs2.T.code_digests()
-    return cs2.plan(args, scenario_from_args(args), digests, store), digests
+    digests = code_digests()
+    return plan(args, scenario_from_args(args), digests, store), digests
 
 
 def _cluster(n: int):
@@ -65,14 +70,14 @@ def prepare(datasets: int) -> tuple[str, dict, dict]:
     unchanged); (store, plan, records)."""
     store = _cache_dir()
     p, digests = _plan(store, datasets)
-    done = cs2.resolve(cs2.T.Store(store), p)
+    done = resolve(Store(store), p)
     if len(done["train"]) < len(p["train"]):
-        cluster, client = _cluster(cs2.machine_cores())
+        cluster, client = _cluster(machine_cores())
         try:
-            cs2.probe_workers(client, digests, False)
+            probe_workers(client, digests, False)
             p_no_runs = dict(p, run={})
-            futs = cs2.submit(client, p_no_runs, done)
-            errors, _ = cs2.execute(client, futs, done, progress=False)
+            futs = submit(client, p_no_runs, done)
+            errors, _ = execute(client, futs, done, progress=False)
             if errors:
                 raise RuntimeError(f"bench_sweep: preparing the grid failed: {next(iter(errors.values()))}")
         finally:
@@ -90,15 +95,15 @@ def loops_per_hour(n_workers: int, datasets: int) -> float:
         for sub in ("data", "models"):
             shutil.copytree(os.path.join(cache, sub), os.path.join(tmp, sub))
         p2, digests = _plan(tmp, datasets)
-        done2 = cs2.resolve(cs2.T.Store(tmp), p2)
+        done2 = resolve(Store(tmp), p2)
         assert len(done2["train"]) == len(p2["train"]) and not done2["run"]
         cluster, client = _cluster(n_workers)
         try:
-            cs2.probe_workers(client, digests, False)
+            probe_workers(client, digests, False)
             _warm(client)
             t0 = time.monotonic()
-            futs = cs2.submit(client, p2, done2)
-            errors, counts = cs2.execute(client, futs, done2, progress=False)
+            futs = submit(client, p2, done2)
+            errors, counts = execute(client, futs, done2, progress=False)
             wall = time.monotonic() - t0
         finally:
             client.close()

@@ -1,229 +1,47 @@
-"""The tasks of case study 2 (``sfc sweep --case-study 2``), run in Dask workers; the store they
-share; their content keys.
+"""The tasks of case study 2 (``sfc sweep --case-study 2``), run in Dask workers.
 
 Three kinds of task, each a pure function of its seeded inputs:
 
 * ``generate``: the dataset of (size, replica) -- ``sfc generate`` (sfc_training.cli.generate_main)
-  with the seed :func:`dataset_seed` (one process: the task graph is the parallelism);
+  with the seed :func:`sfc_cli.cs2_code.dataset_seed` (one process: the task graph is the parallelism);
 * ``train``: one surrogate (nn, cqr, bll) on that dataset -- ``sfc train``
-  (sfc_training.cli.train_main) with the seed :func:`model_seed`, in the worker process (a worker
+  (sfc_training.cli.train_main) with the seed :func:`sfc_cli.cs2_code.model_seed`, in the worker process (a worker
   may import torch; the sweep's client never does);
 * ``run``: case study 1 in closed loop with that surrogate -- in this process on the ROS-free cores
   (:mod:`sfc_cli.inprocess`), or with ``graph`` through the real ROS node graph
   (sfc_cli.run.run_closed_loop on the worker's own ROS domain) -- and its control KPIs.
 
-Every task is cached by a content key, the hash of what determines its result: sizes, seeds, the
-options that change the result, a digest of the source files it runs (:func:`code_digest`) and the
-sha256 of the upstream artifact. A finished task leaves its artifact and then a small record
+Every task is cached by a content key (:mod:`sfc_cli.cs2_code`), the hash of what determines its
+result: sizes, seeds, the options that change the result, a digest of the source files it can
+import and the sha256 of the upstream artifact. A finished task leaves its artifact and then a small record
 (``<kind>/<key>.record.json``) in the store; the record is the mark of completion, so a task
 killed half-way leaves nothing that counts and is redone, a finished one is never redone.
 
-The store is a directory or any fsspec URL (:class:`Store`); a task works in a local scratch
-directory and puts its files into the store.
+The store is a directory or any fsspec URL (:class:`sfc_cli.cs2_store.Store`); a task works in a
+local scratch directory and puts its files into the store.
 """
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import io
 import json
 import math
 import os
 import platform
-import shutil
 import socket
 import sys
 import tempfile
 import time
-from pathlib import Path
-from typing import Any, Dict, Optional
+from typing import Dict, Optional
 
 import numpy as np
 
-KINDS = ("nn", "cqr", "bll")
-#: the options of ``sfc generate`` that shape a dataset (its defaults)
-GEN_OPTIONS = {"samples_per_traj": 500, "burn_in": 10}
-#: the ``sfc train`` options of the sweep (split seed of the trajectories; no steady-state extra)
-TRAIN_OPTIONS = {"split_seed": 0, "threads": 1, "steady_state": False}
+from sfc_cli.cs2_code import GEN_OPTIONS, dataset_key, file_sha256, model_key, run_key
+from sfc_cli.cs2_store import Store
 
 
 class TaskFailed(RuntimeError):
     """A task that did not produce its result; the message names it, its seeds and why."""
-
-
-# ------------------------------------------------------------------------------------ seeds
-def dataset_seed(size: int, replica: int) -> int:
-    """Seed of the dataset of (size, replica): deterministic, distinct per pair, recorded in the output."""
-    return int(np.random.SeedSequence([2, size, replica]).generate_state(1, dtype=np.uint32)[0] >> 1)
-
-
-def model_seed(size: int, replica: int, kind: str) -> int:
-    """Training seed of model `kind` on the dataset of (size, replica)."""
-    k = KINDS.index(kind) + 1
-    return int(np.random.SeedSequence([2, size, replica, k]).generate_state(1, dtype=np.uint32)[0] >> 1)
-
-
-# ------------------------------------------------------------------------------------ code digests
-#: the sources each kind of task runs (directories: every .py below them; benchmarks excluded)
-CODE_PARTS = {
-    "generate": ("sfc_contract/sfc_contract", "sfc_plant/sfc_plant/sim", "sfc_training/sfc_training/datagen.py",
-                 "sfc_training/sfc_training/data.py", "sfc_training/sfc_training/cli.py"),
-    "train": ("sfc_contract/sfc_contract", "sfc_training/sfc_training", "sfc_mpc_node/sfc_mpc_node/surrogate"),
-    # the ROS-free cores of the closed loop and the parameter files the nodes (and inprocess) read
-    "run": ("sfc_contract/sfc_contract", "sfc_plant/sfc_plant/sim", "sfc_plant/sfc_plant/plant_core.py",
-            "sfc_plant/sfc_plant/config.py", "sfc_plant/sfc_plant/lockstep.py", "sfc_estimator/sfc_estimator/narx.py",
-            "sfc_estimator/sfc_estimator/gate.py", "sfc_mpc_node/sfc_mpc_node/answer.py",
-            "sfc_mpc_node/sfc_mpc_node/mpc", "sfc_mpc_node/sfc_mpc_node/surrogate",
-            "sfc_mpc_node/sfc_mpc_node/node_config.py", "sfc_bringup/config/plant.yaml",
-            "sfc_bringup/config/estimator.yaml", "sfc_bringup/config/mpc.yaml", "sfc_cli/sfc_cli/inprocess.py",
-            "sfc_cli/sfc_cli/kpi.py"),
-    # and, for --graph, the nodes around them, the plumbing, the messages, the recorder
-    "graph": ("sfc_plant/sfc_plant/plant_node.py", "sfc_estimator/sfc_estimator/estimator_node.py",
-              "sfc_mpc_node/sfc_mpc_node/mpc_node.py", "sfc_ros/sfc_ros", "bags/sfc_bags", "sfc_interfaces/msg",
-              "sfc_bringup/config/recorder.yaml", "sfc_cli/sfc_cli/run.py"),
-}
-_SKIP = ("bench.py", "dompc_ref.py")
-
-
-def source_root() -> Path:
-    from sfc_contract.paths import source_root as root
-
-    r = root()
-    if r is None:
-        raise RuntimeError("case study 2 runs from a source checkout of sfc (sfc_contract is installed elsewhere)")
-    return r
-
-
-def _files(root: Path, part: str):
-    p = root / part
-    if p.is_file():
-        return [p]
-    return sorted(q for q in p.rglob("*") if q.is_file() and q.suffix in (".py", ".yaml", ".msg")
-                  and q.name not in _SKIP and not q.name.startswith("bench_") and "__pycache__" not in q.parts)
-
-
-def code_digest(kind: str) -> str:
-    """sha256 over the paths and contents of the sources a task of this kind runs ("run" with
-    "graph" added for graph runs)."""
-    root = source_root()
-    parts = CODE_PARTS["run"] + CODE_PARTS["graph"] if kind == "graph" else CODE_PARTS[kind]
-    h = hashlib.sha256()
-    for part in parts:
-        for f in _files(root, part):
-            h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes() + b"\0")
-    return h.hexdigest()[:16]
-
-
-def code_digests() -> Dict[str, str]:
-    return {k: code_digest(k) for k in ("generate", "train", "run", "graph")}
-
-
-def content_key(kind: str, inputs: Dict[str, Any]) -> str:
-    """The content key of a task: sha256 of its kind and inputs (canonical JSON)."""
-    text = json.dumps({"task": kind, **inputs}, sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()[:24]
-
-
-def dataset_key(spec: dict) -> str:
-    return content_key("generate", {"size": spec["size"], "seed": spec["seed"], "options": GEN_OPTIONS,
-                                    "code": spec["code"]})
-
-
-def model_key(spec: dict, dataset_sha256: str) -> str:
-    return content_key("train", {"kind": spec["kind"], "seed": spec["seed"], "options": spec["train_options"],
-                                 "dataset_sha256": dataset_sha256, "code": spec["code"]})
-
-
-def run_key(spec: dict, model_sha256: str) -> str:
-    return content_key("run", {"kind": spec["kind"], "scenario": spec["scenario"], "runner": spec["runner"],
-                               "model_sha256": model_sha256, "code": spec["code"]})
-
-
-def file_sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-# ------------------------------------------------------------------------------------ the store
-class Store:
-    """Artifacts and records under a directory or an fsspec URL (``file://``, ``s3://``, ...)."""
-
-    def __init__(self, url: str):
-        import fsspec
-        from fsspec.implementations.local import LocalFileSystem
-
-        self.url = str(url)
-        self.fs, self.root = fsspec.core.url_to_fs(self.url)
-        self.local = isinstance(self.fs, LocalFileSystem)
-        self.root = self.root.rstrip("/") or "/"
-
-    def path(self, rel: str) -> str:
-        return f"{self.root}/{rel}"
-
-    def exists(self, rel: str) -> bool:
-        return self.fs.exists(self.path(rel))
-
-    def read_json(self, rel: str) -> Optional[dict]:
-        """The JSON document at ``rel``, None if there is none (or it is unreadable: not finished)."""
-        try:
-            with self.fs.open(self.path(rel), "rb") as fh:
-                return json.loads(fh.read().decode())
-        except (FileNotFoundError, ValueError, OSError):
-            return None
-
-    def write_bytes(self, rel: str, data: bytes) -> None:
-        """Write ``rel`` whole: a reader sees the old file, none, or all of the new one."""
-        path = self.path(rel)
-        if self.local:
-            os.makedirs(os.path.dirname(path), exist_ok=True)
-            tmp = f"{path}.{os.getpid()}.tmp"
-            with open(tmp, "wb") as fh:
-                fh.write(data)
-            os.replace(tmp, path)
-        else:
-            self.fs.pipe_file(path, data)
-
-    def write_json(self, rel: str, doc: dict) -> None:
-        self.write_bytes(rel, (json.dumps(doc, indent=1, sort_keys=True) + "\n").encode())
-
-    def put(self, local: str, rel: str) -> None:
-        """Copy a local file or directory into the store at ``rel`` (replacing what is there)."""
-        path = self.path(rel)
-        if self.local:
-            os.makedirs(os.path.dirname(path), exist_ok=True)
-            tmp = f"{path}.{os.getpid()}.tmp"
-            if os.path.isdir(local):
-                shutil.rmtree(tmp, ignore_errors=True)
-                shutil.copytree(local, tmp)
-                shutil.rmtree(path, ignore_errors=True)
-                os.replace(tmp, path)
-            else:
-                shutil.copyfile(local, tmp)
-                os.replace(tmp, path)
-        elif os.path.isdir(local):
-            self.fs.put(local.rstrip("/") + "/", path, recursive=True)
-        else:
-            self.fs.put_file(local, path)
-
-    def local_copy(self, rel: str, scratch: str) -> str:
-        """A local path of the store file ``rel`` (the file itself for a local store)."""
-        if self.local:
-            return self.path(rel)
-        dst = os.path.join(scratch, os.path.basename(rel))
-        self.fs.get_file(self.path(rel), dst)
-        return dst
-
-    def free_bytes(self) -> Optional[int]:
-        """Free space where the store lives (None when the file system cannot tell)."""
-        if not self.local:
-            return None
-        p = Path(self.root)
-        while not p.exists() and p != p.parent:
-            p = p.parent
-        return shutil.disk_usage(p).free
 
 
 # ------------------------------------------------------------------------------------ helpers
@@ -482,6 +300,8 @@ def versions() -> Dict[str, str]:
 
 
 def _self_check() -> None:           # pragma: no cover - for `python -m sfc_cli.cs2_tasks`
+    from sfc_cli.cs2_code import code_digests
+
     print(json.dumps({"digests": code_digests(), "versions": versions()}, indent=1))
 
 

@@ -86,11 +86,11 @@ def probe(expected_digests=None, graph: bool = False) -> dict:
         out["problem"] = (f"cannot import {', '.join(missing)} ({first}): the worker's environment lacks the "
                           "project (on its host: make setup, then source scripts/env.sh before dask worker)")
         return out
-    from sfc_cli import cs2_tasks
+    from sfc_cli import cs2_code, cs2_tasks
     try:
-        out["digests"] = cs2_tasks.code_digests()
+        out["digests"] = cs2_code.code_digests()
         out["versions"] = cs2_tasks.versions()
-        out["root"] = str(cs2_tasks.source_root())
+        out["root"] = str(cs2_code.source_root())
     except Exception as exc:
         out["problem"] = f"cannot read the project's sources: {type(exc).__name__}: {exc}"
         return out
