@@ -88,14 +88,15 @@ def _rcl_reads(tmp_path, text: str, domain: int):
     """The parameters rcl itself gives a node from this file, or the RCLError's first line."""
     import rclpy
     from rclpy.context import Context
-    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+    from sfc_ros.internals import rcl_error
 
     f = tmp_path / "p.yaml"
     f.write_text(text)
     ctx = Context()
     try:
         rclpy.init(args=["--ros-args", "--params-file", str(f)], context=ctx, domain_id=domain)
-    except _rclpy.RCLError as exc:
+    except rcl_error() as exc:
         return str(exc).splitlines()[0]
     try:
         node = rclpy.create_node("sfc_probe", context=ctx,

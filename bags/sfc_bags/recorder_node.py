@@ -40,6 +40,7 @@ try:
 
     from sfc_contract.paths import runs_dir
     from sfc_contract.topics import CLOCK
+    from sfc_ros.internals import take_queued
     from sfc_ros.params import declare_config
     from sfc_ros.run import run_node
 
@@ -205,21 +206,15 @@ class RecorderNode(Node):
                 return
             record(name, data, info)
             # take what else is queued on this topic (bounded: the other topics get their turn)
-            handle = holder[0].handle
-            with handle:
-                for _ in range(DRAIN_MAX):
-                    got = handle.take_message(msg_type, True)
-                    if got is None:
-                        break
-                    record(name, *got)
+            for got in take_queued(holder[0], raw=True, limit=DRAIN_MAX):
+                record(name, *got)
         return cb
 
     def _drain_all(self) -> None:
         """Write what is still queued on every subscription (a stop must not drop the backlog)."""
         for name, sub in list(self._subs.items()):
-            with sub.handle:
-                while (got := sub.handle.take_message(sub.msg_type, True)) is not None:
-                    self._record(name, *got)
+            for got in take_queued(sub, raw=True):
+                self._record(name, *got)
 
     def _flush_tick(self) -> None:
         if not self._closed:

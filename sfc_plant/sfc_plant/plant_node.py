@@ -62,6 +62,7 @@ try:
     from sfc_ros import setpoint_wire as wire
     from sfc_ros import topics
     from sfc_ros.input_auth import NodeAuth, endpoints
+    from sfc_ros.internals import take_one
     from sfc_ros.params import declare_config
     from sfc_ros.run import run_node
     from sfc_ros.time import to_time_msg
@@ -224,12 +225,10 @@ class PlantNode(Node):
         setpoint arriving meanwhile is applied at once. Without refusals it returns at once."""
         refused = self.loop.refused
         self._one_setpoint(raw)
-        handle = self.sub_setpoint.handle
         deadline = time.monotonic() + DRAIN_BUDGET_S
         try:
             while True:
-                with handle:
-                    got = handle.take_message(FlowSetpoint, True)
+                got = take_one(self.sub_setpoint, raw=True)
                 now = time.monotonic()
                 if got is not None:
                     self._one_setpoint(got[0])

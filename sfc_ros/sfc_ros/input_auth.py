@@ -19,6 +19,7 @@ from rclpy.clock import Clock, ClockType
 
 from sfc_contract import loop_auth as la
 from sfc_ros import loop_wire, topics
+from sfc_ros.internals import take_one
 
 #: samples one subscription callback takes from its reader before the executor moves on
 DRAIN_MAX = 500
@@ -111,8 +112,7 @@ class NodeAuth:
                 emit(m)
             sub = holder[0]
             for _ in range(DRAIN_MAX):
-                with sub.handle:
-                    got = sub.handle.take_message(msg_type, verify)
+                got = take_one(sub, raw=verify)
                 if got is None:
                     break
                 m = checked(got[0])

@@ -34,11 +34,11 @@ from typing import Callable, Optional
 
 import rclpy
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.signals import SignalHandlerOptions
 
 from sfc_ros.params import lock_parameters
 
+from .internals import rcl_error
 from .startup import STOP_SIGNALS, ignore_stop_signals
 
 #: longest wall time a node's teardown waits for its subscribers to acknowledge what it published
@@ -150,7 +150,7 @@ def _run(node_factory, name_for_errors: str, args=None, executor=None, *, signal
     try:
         try:
             rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-        except _rclpy.RCLError as exc:  # bad --ros-args: one line, not a traceback
+        except rcl_error() as exc:  # bad --ros-args: one line, not a traceback
             print(f"{name_for_errors}: {str(exc).splitlines()[0]}", file=sys.stderr)
             return 2
         try:

@@ -214,6 +214,7 @@ def _run_input(node, a, report: dict) -> int:
     from sfc_contract import loop_auth as la
     from sfc_contract.topics import CLOCK, NARX_STATE, OUTLET
     from sfc_interfaces.msg import NarxState, OutletMeasurement
+    from sfc_ros.internals import take_queued
 
     qos = QoSProfile(depth=a.depth, reliability=ReliabilityPolicy.RELIABLE)
     if a.topic == "clock":
@@ -241,9 +242,8 @@ def _run_input(node, a, report: dict) -> int:
     def on_genuine(m):
         # it receives its own samples too: take the whole queue per wake-up, keep the genuine ones
         keep(m)
-        with sub.handle:
-            while (got := sub.handle.take_message(msg_type, False)) is not None:
-                keep(got[0])
+        for got in take_queued(sub, raw=False):
+            keep(got[0])
 
     if msg_type is not None:
         sub = node.create_subscription(msg_type, topic, on_genuine,
