@@ -80,7 +80,7 @@ def check(domain_id: Optional[int] = None) -> List[str]:
 
     import rclpy
     from rclpy.signals import SignalHandlerOptions
-    from std_msgs.msg import String
+    from builtin_interfaces.msg import Time
 
     problems = []
     opts = dict(signal_handler_options=SignalHandlerOptions.NO, domain_id=domain_id)
@@ -100,8 +100,8 @@ def check(domain_id: Optional[int] = None) -> List[str]:
     rclpy.init(context=ctx, **opts)
     try:
         node = rclpy.create_node("sfc_internals_check", context=ctx, start_parameter_services=False)
-        sub = node.create_subscription(String, "sfc_internals_check", lambda _m: None, 10, raw=True)
-        node.create_publisher(String, "sfc_internals_check", 10).publish(String(data="queued"))
+        sub = node.create_subscription(Time, "sfc_internals_check", lambda _m: None, 10, raw=True)
+        node.create_publisher(Time, "sfc_internals_check", 10).publish(Time(sec=1, nanosec=2))
         got = None
         deadline = time.monotonic() + 30.0          # a budget for a loaded machine, not a figure
         while got is None and time.monotonic() < deadline:
