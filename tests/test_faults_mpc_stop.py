@@ -51,14 +51,15 @@ def run_with_stopped_mpc(tmp_path, domain, stop_s: float, timeout_s: float, step
     return misses, t_stop, t_resume, mpc.output(), check_bag(bag, scenario.max_steps)
 
 
-def check(misses, t_stop, t_resume, timeout_s, stop_s, mpc_log, completeness):
+def check(misses, t_stop, t_resume, timeout_s, mpc_log, completeness):
+    """Behaviour and order, no time windows: the misses are one run of consecutive steps, each
+    logged after the stop; a miss costs a whole lockstep timeout, so there are at most as many as
+    fit into the time the MPC was stopped (measured), plus the step in flight; the bag is complete."""
     assert misses, "the plant missed nothing: the MPC was not stopped long enough"
-    for t_miss, k in misses:
-        began = t_miss - timeout_s
-        # every missed wait began while the MPC was stopped (or just before: the step it was
-        # solving when the stop came); none began after the resume
-        assert t_stop - timeout_s - 0.5 < began < t_resume + 0.05, (k, began - t_resume, misses)
-    assert len(misses) <= int(stop_s // timeout_s) + 1, misses
+    assert all(t_miss > t_stop for t_miss, _ in misses), (t_stop, misses)
+    steps = [k for _, k in misses]
+    assert steps == list(range(steps[0], steps[0] + len(steps))), misses
+    assert len(misses) <= int((t_resume - t_stop) // timeout_s) + 1, (t_resume - t_stop, misses)
     assert completeness.complete, completeness.lines()
 
 
@@ -66,7 +67,7 @@ def test_mpc_stopped_12s_misses_only_while_stopped(tmp_path, ros_domain):
     stop_s, timeout_s = 12.0, 4.0
     misses, t_stop, t_resume, log, comp = run_with_stopped_mpc(tmp_path, ros_domain, stop_s,
                                                                timeout_s)
-    check(misses, t_stop, t_resume, timeout_s, stop_s, log, comp)
+    check(misses, t_stop, t_resume, timeout_s, log, comp)
     # the states queued while it was stopped were skipped: it answered the newest one
     assert "stale NarxState(s)" in log and "answering the newest" in log, log[-3000:]
 
@@ -76,4 +77,4 @@ def test_mpc_stopped_30s_longer_than_the_dds_lease(tmp_path, ros_domain):
     stop_s, timeout_s = 30.0, 10.0          # case study 1's lockstep timeout
     misses, t_stop, t_resume, log, comp = run_with_stopped_mpc(tmp_path, ros_domain, stop_s,
                                                                timeout_s)
-    check(misses, t_stop, t_resume, timeout_s, stop_s, log, comp)
+    check(misses, t_stop, t_resume, timeout_s, log, comp)

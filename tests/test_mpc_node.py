@@ -7,13 +7,13 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
 from support.artifacts import random_artifact
+from support.nodes import ControllerProbe
 
-from sfc_contract import paths, topics
+from sfc_contract import paths
 from sfc_contract.narx import INPUT_NAMES, LAG, OUTPUT_NAMES, regressor
 from sfc_contract.window import FLOW_WINDOW_M3S, NOMINAL_FLOWS_M3S, NOMINAL_W_CRYST
 from sfc_ros.launcher import Graph, ros_env
@@ -58,13 +58,9 @@ def _state_msg(NarxState, art, step, valid=True, reason="", nan=False):
 
 def test_node_answers_states_with_bounded_setpoints_and_fallbacks(ros_available, ros_domain, tmp_path,
                                                                   monkeypatch):
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
 
-    from sfc_interfaces.msg import FeedCondition, FlowSetpoint, MpcDiagnostics, NarxState
+    from sfc_interfaces.msg import NarxState
     from sfc_mpc_node.surrogate import save_artifact
-    from sfc_ros import topics as qos
 
     art = random_artifact("nn", seed=2)
     model = str(tmp_path / "nn.json")
@@ -74,32 +70,11 @@ def test_node_answers_states_with_bounded_setpoints_and_fallbacks(ros_available,
     mpc = graph.start("mpc", "sfc_mpc_node", "mpc_node",
                       params={"model_kind": "nn", "model_path": model, "horizon": 6, "use_sim_time": False},
                       params_files=[str(paths.bringup_file("config", "mpc.yaml"))])
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=ros_domain, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node("sfc_test_mpc_probe", context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    sps, diags = [], []
-    node.create_subscription(FlowSetpoint, topics.SETPOINT, sps.append, qos.latched(10))
-    node.create_subscription(MpcDiagnostics, topics.MPC_DIAGNOSTICS, diags.append, qos.volatile(10))
-    pub = node.create_publisher(NarxState, topics.NARX_STATE, qos.volatile(10))
-    feed = node.create_publisher(FeedCondition, topics.FEED, qos.latched(10))
-
-    def spin_until(pred, timeout, what):
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            ex.spin_once(timeout_sec=0.02)
-            if pred():
-                return
-            if not mpc.alive():
-                break
-        raise AssertionError(f"no {what}; node output:\n{mpc.tail()}")
-
+    probe = ControllerProbe(ros_domain, "sfc_test_mpc_probe", mpc)
+    sps, diags, pub, spin_until = probe.sps, probe.diags, probe.pub, probe.spin_until
     try:
         spin_until(lambda: pub.get_subscription_count() >= 1, 60.0, "mpc node subscribed")
-        fm = FeedCondition()
-        fm.w_cryst, fm.c_in_kgkg, fm.t_pm_in_k, fm.t_tm_in_k = NOMINAL_W_CRYST, 0.19, 323.15, 323.15
-        feed.publish(fm)
+        probe.publish_feed(NOMINAL_W_CRYST)
         cases = [dict(step=3), dict(step=4, valid=False, reason="stale measurement"),
                  dict(step=5, nan=True), dict(step=6)]
         for i, c in enumerate(cases):
@@ -123,9 +98,7 @@ def test_node_answers_states_with_bounded_setpoints_and_fallbacks(ros_available,
         # the fallback after a good solve is the last plan's next input
         assert d[1].q_pm_m3s != 0.0 and d[3].success
     finally:
-        ex.shutdown(timeout_sec=0.1)
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+        probe.close()
         rc = graph.stop()["mpc"]
     text = mpc.output()
     assert "Traceback" not in text, text

@@ -6,14 +6,14 @@ plant's command authority; diagnostics per answer marked open loop."""
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
 from support.artifacts import random_artifact
+from support.nodes import ControllerProbe
 from test_mpc_node import U_NOM, _state_msg
 
-from sfc_contract import paths, topics
+from sfc_contract import paths
 from sfc_contract.authority import Verifier, fresh_key_file, load_key, stamp_ns
 from sfc_contract.config import check_mapping, from_parameters, param_specs
 from sfc_contract.narx import NarxState
@@ -61,14 +61,9 @@ def test_node_config_checks_its_values():
 @pytest.mark.ros
 def test_open_loop_node_plans_once_and_answers_every_step_from_the_plan(ros_available, ros_domain, tmp_path,
                                                                        monkeypatch):
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
 
-    from sfc_interfaces.msg import FeedCondition, FlowSetpoint, MpcDiagnostics
     from sfc_interfaces.msg import NarxState as NarxStateMsg
     from sfc_mpc_node.surrogate import save_artifact
-    from sfc_ros import topics as qos
 
     art = random_artifact("nn", seed=2)
     model = str(tmp_path / "nn.json")
@@ -82,26 +77,8 @@ def test_open_loop_node_plans_once_and_answers_every_step_from_the_plan(ros_avai
                             params={"model_kind": "nn", "model_path": model, "plan_steps": plan_steps,
                                     "use_sim_time": False, "authority_key_file": key_file, **scenario_mpc},
                             params_files=[str(YAML)])
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=ros_domain, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node("sfc_test_open_loop_probe", context=ctx)
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    sps, diags = [], []
-    node.create_subscription(FlowSetpoint, topics.SETPOINT, sps.append, qos.latched(10))
-    node.create_subscription(MpcDiagnostics, topics.MPC_DIAGNOSTICS, diags.append, qos.volatile(10))
-    pub = node.create_publisher(NarxStateMsg, topics.NARX_STATE, qos.volatile(10))
-    feed = node.create_publisher(FeedCondition, topics.FEED, qos.latched(10))
-
-    def spin_until(pred, timeout, what):
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            ex.spin_once(timeout_sec=0.02)
-            if pred():
-                return
-            if not node_proc.alive():
-                break
-        raise AssertionError(f"no {what}; node output:\n{node_proc.tail()}")
+    probe = ControllerProbe(ros_domain, "sfc_test_open_loop_probe", node_proc)
+    sps, diags, pub, spin_until = probe.sps, probe.diags, probe.pub, probe.spin_until
 
     # warm-up (invalid), the planning state, then states that differ (w_cryst, values, validity)
     cases = [dict(step=3, valid=False, reason="history not full"), dict(step=4), dict(step=5, nan=True),
@@ -116,16 +93,12 @@ def test_open_loop_node_plans_once_and_answers_every_step_from_the_plan(ros_avai
         msgs.append(m)
     try:
         spin_until(lambda: pub.get_subscription_count() >= 1, 60.0, "open-loop node subscribed")
-        fm = FeedCondition()
-        fm.w_cryst, fm.c_in_kgkg, fm.t_pm_in_k, fm.t_tm_in_k = float(U_NOM[3]), 0.19, 323.15, 323.15
-        feed.publish(fm)
+        probe.publish_feed(float(U_NOM[3]))
         for i, m in enumerate(msgs):
             pub.publish(m)
             spin_until(lambda: len(sps) >= i + 1 and len(diags) >= i + 1, 60.0, f"setpoint {i + 1}")
     finally:
-        ex.shutdown(timeout_sec=0.1)
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+        probe.close()
         rc = graph.stop()["open_loop"]
     text = node_proc.output()
     assert "Traceback" not in text, text

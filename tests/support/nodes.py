@@ -34,3 +34,61 @@ def scenario_file(directory, switch_after: int, name: str = "test_short") -> str
         yaml.safe_dump(doc, fh, sort_keys=False)
     load_scenario(path)           # valid
     return path
+
+
+class ControllerProbe:
+    """What stands around a controller node (mpc_node, open_loop_node) in these tests: an rclpy node
+    in its own context on ``domain`` that publishes NarxState and FeedCondition and collects the
+    FlowSetpoints (``sps``) and MpcDiagnostics (``diags``) the controller answers with, on the
+    graph's topics and QoS. ``proc``: the controller's NodeProcess (its output goes into a failure)."""
+
+    def __init__(self, domain: int, name: str, proc, state_type=None):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        from sfc_contract import topics
+        from sfc_interfaces.msg import FeedCondition, FlowSetpoint, MpcDiagnostics, NarxState
+        from sfc_ros import topics as qos
+
+        self.proc = proc
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node(name, context=self.ctx)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.sps, self.diags = [], []
+        self.node.create_subscription(FlowSetpoint, topics.SETPOINT, self.sps.append, qos.latched(10))
+        self.node.create_subscription(MpcDiagnostics, topics.MPC_DIAGNOSTICS, self.diags.append,
+                                      qos.volatile(10))
+        self.pub = self.node.create_publisher(state_type or NarxState, topics.NARX_STATE, qos.volatile(10))
+        self.feed = self.node.create_publisher(FeedCondition, topics.FEED, qos.latched(10))
+
+    def publish_feed(self, w_cryst: float) -> None:
+        """The plant's feed condition: ``w_cryst`` and the nominal inlet (0.19 kg/kg, 323.15 K)."""
+        from sfc_interfaces.msg import FeedCondition
+
+        fm = FeedCondition()
+        fm.w_cryst, fm.c_in_kgkg, fm.t_pm_in_k, fm.t_tm_in_k = float(w_cryst), 0.19, 323.15, 323.15
+        self.feed.publish(fm)
+
+    def spin_until(self, pred, timeout: float, what: str) -> None:
+        """Spin until ``pred()``; AssertionError naming ``what`` (and the controller's output) when
+        the controller exits first or the budget ``timeout`` [s] is spent (a budget, not a figure)."""
+        import time
+
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=0.02)
+            if pred():
+                return
+            if not self.proc.alive():
+                break
+        raise AssertionError(f"no {what}; node output:\n{self.proc.tail()}")
+
+    def close(self) -> None:
+        import rclpy
+
+        self.ex.shutdown(timeout_sec=0.1)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
