@@ -80,3 +80,24 @@ def ros2_cli() -> dict:
     if env is None:
         pytest.skip(why)
     return env
+
+
+@pytest.fixture(scope="session")
+def steady_states(tmp_path_factory):
+    """``steady_states(seed)``: the path of a simulator state at steady state under the nominal
+    inputs (sfc_plant.plant_core.steady_state_simulator), made once per seed and session; plant
+    nodes started with it as ``initial_state`` skip the run to steady state."""
+    made = {}
+
+    def get(seed: int) -> str:
+        if seed not in made:
+            from sfc_plant.plant_core import steady_state_simulator
+            from sfc_plant.sim import PlantInputs, PlantParams
+
+            sim, converged = steady_state_simulator(PlantParams(), seed, PlantInputs.nominal())
+            assert converged
+            path = tmp_path_factory.mktemp(f"steady_{seed}") / "steady.npz"
+            sim.save_state(str(path))
+            made[seed] = str(path)
+        return made[seed]
+    return get

@@ -25,15 +25,8 @@ RECORDED = ["/sfc/plant/applied_setpoint", "/sfc/plant/outlet", "/diagnostics", 
 
 
 @pytest.fixture(scope="module")
-def steady_file(tmp_path_factory):
-    from sfc_plant.plant_core import steady_state_simulator
-    from sfc_plant.sim import PlantInputs, PlantParams
-
-    sim, converged = steady_state_simulator(PlantParams(), SEED, PlantInputs.nominal())
-    assert converged
-    path = tmp_path_factory.mktemp("authority") / "steady.npz"
-    sim.save_state(str(path))
-    return str(path)
+def steady_file(steady_states):
+    return steady_states(SEED)
 
 
 @pytest.fixture

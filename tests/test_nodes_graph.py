@@ -153,16 +153,9 @@ def setpoint(step, stamp, q=NOM, source="mpc"):
 
 
 @pytest.fixture(scope="module")
-def steady_file(tmp_path_factory):
+def steady_file(steady_states):
     """A steady state at the nominal inputs, saved once (the plant loads it: fast start)."""
-    from sfc_plant.plant_core import steady_state_simulator
-    from sfc_plant.sim import PlantInputs, PlantParams
-
-    sim, converged = steady_state_simulator(PlantParams(), SEED, PlantInputs.nominal())
-    assert converged
-    path = tmp_path_factory.mktemp("plant") / "steady.npz"
-    sim.save_state(str(path))
-    return str(path)
+    return steady_states(SEED)
 
 
 def reference(steady_file, flows_seq, w_of_step=lambda k: 0.01):

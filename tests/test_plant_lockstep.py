@@ -11,7 +11,6 @@ import pytest
 from sfc_contract.units import M3S_PER_ML_MIN as ML
 from sfc_plant import lockstep as ls
 from sfc_plant.config import PlantNodeConfig, build_runner
-from sfc_plant.plant_core import steady_state_simulator
 from sfc_plant.sim import PlantInputs, PlantParams, Simulator
 
 SEED = 4
@@ -33,12 +32,8 @@ class FakeClock:
 
 
 @pytest.fixture(scope="module")
-def steady_file(tmp_path_factory):
-    sim, converged = steady_state_simulator(PlantParams(), SEED, PlantInputs.nominal())
-    assert converged
-    path = tmp_path_factory.mktemp("lockstep") / "steady.npz"
-    sim.save_state(str(path))
-    return str(path)
+def steady_file(steady_states):
+    return steady_states(SEED)
 
 
 def make_loop(steady_file, clock=None, **params):
