@@ -188,15 +188,13 @@ class RecorderNode(Node):
         sub = self._subs.get(CLOCK)
         if sub is None:
             return
-        with sub.handle:
-            while (got := sub.handle.take_message(sub.msg_type, True)) is not None:
-                data, info = got
-                now = time.time_ns()
-                recv = info.get("received_timestamp") or 0
-                recv = recv if 0 < recv <= now and now - recv < 60_000_000_000 else now
-                self.received += 1
-                self._take_clock(data, recv, info.get("source_timestamp") or now,
-                                 info.get("publication_sequence_number", 0) or 0)
+        for data, info in take_queued(sub, raw=True):
+            now = time.time_ns()
+            recv = info.get("received_timestamp") or 0
+            recv = recv if 0 < recv <= now and now - recv < 60_000_000_000 else now
+            self.received += 1
+            self._take_clock(data, recv, info.get("source_timestamp") or now,
+                             info.get("publication_sequence_number", 0) or 0)
 
     def _callback_for(self, name: str, msg_type, holder: list):
         record = self._record

@@ -79,8 +79,8 @@ def check(domain_id: Optional[int] = None) -> List[str]:
     import time
 
     import rclpy
-    from rclpy.signals import SignalHandlerOptions
     from builtin_interfaces.msg import Time
+    from rclpy.signals import SignalHandlerOptions
 
     problems = []
     opts = dict(signal_handler_options=SignalHandlerOptions.NO, domain_id=domain_id)
