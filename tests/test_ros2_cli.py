@@ -578,7 +578,8 @@ PARAM_SETS = [
     ("/sfc_estimator", "lag", "2", "Setting parameter failed: Trying to set a read-only parameter: lag.",
      None),
     ("/sfc_plant", "command_mode", "manual", _locked("command_mode"), "String value is: controller"),
-    ("/sfc_recorder", "use_sim_time", "true", _locked("use_sim_time"), "Boolean value is: False"),
+    # None: the opposite of the value it has, which must stay
+    ("/sfc_recorder", "use_sim_time", None, _locked("use_sim_time"), None),
 ]
 
 
@@ -587,6 +588,10 @@ def test_ros2_param_set(live):
     gives (the rows of one parameter in their order, the parameters side by side)."""
     def apply(rows):
         for node, name, value, reply, after in rows:
+            if value is None:
+                after = live.ros2("param", "get", node, name, *NO_DAEMON).stdout.strip()
+                assert after in ("Boolean value is: True", "Boolean value is: False"), after
+                value = "false" if after.endswith("True") else "true"
             p = live.ros2("param", "set", node, name, value, *NO_DAEMON)
             # the reply is one line, on stderr when refused
             assert p.returncode == 0 and (p.stdout + p.stderr).strip() == reply, (node, name, value, p)
