@@ -104,7 +104,7 @@ def test_startup_waits_for_the_graph_then_publishes_step_0(steady_file):
     assert startup_kinds(loop.on_startup_tick(2, 1)) == [] and loop.phase == "startup"
     clock.advance(0.1)
     acts = [a for a in loop.on_startup_tick(2, 1) if not isinstance(a, ls.PublishClock)]
-    assert kinds(acts) == ["PublishSample", "StartTimers"]
+    assert kinds(acts) == ["PublishSample", "StartTimers", "Log"]      # "step 0 at t=..."
     s0 = acts[0]
     assert s0.step == 0 and s0.t_s == t0 and not s0.warn and s0.message == "step 0 ok"
     np.testing.assert_array_equal(s0.y, Simulator.load_state(steady_file).outlet().y())
@@ -119,7 +119,7 @@ def test_startup_gives_up_waiting_after_the_timeout(steady_file):
     assert startup_kinds(loop.on_startup_tick(0, 0)) == []
     clock.advance(0.2)
     acts = [a for a in loop.on_startup_tick(0, 0) if not isinstance(a, ls.PublishClock)]
-    assert kinds(acts) == ["Log", "PublishSample", "StartTimers"]
+    assert kinds(acts) == ["Log", "PublishSample", "StartTimers", "Log"]   # gave up waiting; step 0
     assert acts[0].level == "warn" and "starting anyway" in acts[0].text
     assert "only 0 outlet subscribers" in acts[0].text
 

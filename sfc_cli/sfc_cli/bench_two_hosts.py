@@ -123,7 +123,7 @@ def run(quick: bool = False) -> list[tuple[str, float, str]]:
         suffix = f"_loss{loss}" if loss else ""
         rows += [(f"closed_loop_steps_per_10s_two_hosts{suffix}", round(r["steps_per_10s"], 1), "steps"),
                  (f"closed_loop_misses_two_hosts{suffix}", float(r["misses"]), "steps")]
-    r = closed_loop(60, "--two-hosts", "--link-down", "6:20")
+    r = closed_loop(60, "--two-hosts", "--link-down", "5:20")
     rows += [("two_hosts_outage_20s_misses", float(r["misses"]), "steps"),
              ("two_hosts_outage_20s_held_steps", float(r["held"]), "steps"),
              ("two_hosts_outage_20s_missing_msgs", float(r["missing"]), "msgs")]

@@ -30,12 +30,14 @@ from sfc_contract.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
 from sfc_ros.launcher import Graph
 
 #: the plant's exit code when its controller was gone longer than controller_lost_timeout_s
-#: (sfc_plant.lockstep.EXIT_CONTROLLER_LOST); sfc run ends with it too
-EXIT_CONTROLLER_LOST = 4
+#: (sfc_plant.lockstep.EXIT_CONTROLLER_LOST)
+PLANT_EXIT_CONTROLLER_LOST = 4
+#: sfc run's exit code then (4 is an authority alarm's, sfc_cli.alarms.EXIT_ALARM)
+EXIT_CONTROLLER_LOST = 5
 
 
 class ControllerLost(RuntimeError):
-    """The plant ended the run: its controller was gone (exit code 4)."""
+    """The plant ended the run: its controller was gone (sfc run exits with 5)."""
 
 
 def scenario_from_args(args) -> Scenario:
@@ -89,14 +91,13 @@ def run_closed_loop(args) -> dict:
             else:   # a signal during its start-up waits for it (hold_signals)
                 procs[node.role] = graph.start_spec(node, **(hosts.placement(node.role) if hosts else {}))
         end = procs[spec.end_role]
-        t_end = time.monotonic()
         deadline = t0 + args.timeout
         last_report = t0
         while end.alive():
             if time.monotonic() > deadline:
                 raise TimeoutError(f"closed loop did not finish in {args.timeout} s; logs in {log_dir}")
             if faults:
-                faults.tick(hosts, time.monotonic() - t_end)
+                faults.tick(hosts, end)
             for node in graph.nodes:
                 if node is not end and not node.alive():
                     if hosts and hosts.remote(node):    # the other host's: the plant must notice
@@ -108,7 +109,7 @@ def run_closed_loop(args) -> dict:
             time.sleep(0.2)
         codes = graph.stop(last=spec.stop_last)   # the recorder gets what the others send to the end
     wall = time.monotonic() - t0
-    if codes.get(spec.end_role) == EXIT_CONTROLLER_LOST and spec.end_role == "plant":
+    if codes.get(spec.end_role) == PLANT_EXIT_CONTROLLER_LOST and spec.end_role == "plant":
         said = [ln.split("]: ", 1)[-1] for ln in graph.node("plant").output().splitlines() if " lost: " in ln]
         raise ControllerLost(f"plant: {said[-1] if said else 'its controller was lost'}; logs in {log_dir}")
     if codes.get(spec.end_role) != 0:

@@ -337,8 +337,9 @@ def _probe_node_gone(domain: int, node: str, timeout: float) -> float:
 
 
 class FaultPlan:
-    """Faults of ``sfc run --two-hosts`` at wall times after the plant's start: packet loss from
-    the start, the link down at ``down_at_s`` for ``down_s``."""
+    """Faults of ``sfc run --two-hosts`` at wall times after the plant's step 0 (its 'step 0 at t='
+    line): packet loss from the start, the link down at ``down_at_s`` for ``down_s``, one side's
+    processes killed."""
 
     def __init__(self, loss_pct: float = 0.0, link_down: str = "", kill_side: str = ""):
         self.loss_pct = float(loss_pct)
@@ -351,24 +352,32 @@ class FaultPlan:
                 self.kill = None
             if self.kill is None or self.kill[0] not in ("a", "b") or self.kill[1] < 0:
                 raise ValueError(f"--kill-side {kill_side!r}: a:AT_S or b:AT_S (wall seconds after the "
-                                 "plant's start)")
+                                 "plant's step 0)")
         self.down_at_s = self.down_s = None
         if link_down:
             try:
                 at, dur = (float(x) for x in link_down.split(":"))
             except ValueError:
                 raise ValueError(f"--link-down {link_down!r}: AT_S:DURATION_S (wall seconds after the "
-                                 "plant's start)") from None
+                                 "plant's step 0)") from None
             if at < 0 or dur <= 0:
                 raise ValueError(f"--link-down {link_down!r}: AT_S >= 0 and DURATION_S > 0")
             self.down_at_s, self.down_s = at, dur
         self._state = "before"
+        self._ready_at: Optional[float] = None
 
     def start(self, hosts: TwoHosts) -> None:
         if self.loss_pct:
             hosts.set_loss(self.loss_pct)
 
-    def tick(self, hosts: TwoHosts, since_plant_s: float) -> None:
+    def tick(self, hosts: TwoHosts, plant) -> None:
+        """Apply what is due; times count from the plant's step 0 (its 'step 0 at t=' log line,
+        once the graph is matched)."""
+        if self._ready_at is None:
+            if "step 0 at t=" not in plant.output():
+                return
+            self._ready_at = time.monotonic()
+        since_plant_s = time.monotonic() - self._ready_at
         if self.kill is not None and since_plant_s >= self.kill[1]:
             side = self.kill[0]
             pids = hosts.kill_side(side)
@@ -395,11 +404,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--loss", type=float, default=0.0,
                         help="with --two-hosts: drop this %% of the packets both ways across the link")
     parser.add_argument("--link-down", default="", metavar="AT_S:DURATION_S",
-                        help="with --two-hosts: take the link down AT_S wall seconds after the plant starts, "
+                        help="with --two-hosts: take the link down AT_S wall seconds after the plant's step 0, "
                              "for DURATION_S")
     parser.add_argument("--kill-side", default="", metavar="SIDE:AT_S",
                         help="with --two-hosts: SIGKILL every process of side a (plant, recorder) or b "
-                             "(estimator, controller) AT_S wall seconds after the plant starts")
+                             "(estimator, controller) AT_S wall seconds after the plant's step 0")
     parser.add_argument("--discovery", choices=DISCOVERY, default="subnet",
                         help="with --two-hosts: subnet (multicast announcements on the link) or static "
                              "(ROS_STATIC_PEERS: unicast to the other side's address only)")

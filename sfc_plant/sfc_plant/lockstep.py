@@ -432,6 +432,8 @@ class PlantLoop:
             clock_period = cfg.realtime_clock_period_s if cfg.realtime_clock_period_s > 0.0 else None
             self._emit(out, StartTimers(realtime_period_s=self.runner.sample_time_s / cfg.real_time_factor,
                                         clock_period_s=clock_period))
+        if self.lockstep:
+            self._emit(out, Log("info", f"step 0 at t={self.runner.t_s:.1f} s after {waited:.1f} s of start-up"))
         return out
 
     def on_setpoint(self, sp: Setpoint) -> List:
