@@ -150,15 +150,21 @@ def test_provisioned_rings_hold_only_what_each_node_needs(tmp_path):
 
 
 def test_publisher_watch_names_foreign_nodes_and_unresolved_ones_by_gid_only_when_they_persist():
-    w = la.PublisherWatch("/sfc/plant/outlet", "sfc_plant")
+    now = [0.0]
+    w = la.PublisherWatch("/sfc/plant/outlet", "sfc_plant", grace_s=10.0, clock=lambda: now[0])
     own = la.Endpoint("/sfc_plant", "aa" * 16)
     assert w.update([own]) == ()
-    # a participant still being discovered: not an alarm at once (the false ERROR of issue 18)
+    # a participant still being discovered: not an alarm at once (the false ERROR of issue 18),
+    # nor while its name may still come (a loaded host, a lossy link: seconds)
     ghost = la.Endpoint("_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_", "0f0e")
     assert w.update([own, ghost]) == ()
+    now[0] = 9.0
+    assert w.update([own, ghost]) == ()
     assert w.update([own, la.Endpoint("/sfc_plant", "aa" * 12 + "01" * 4)]) == ()   # 2 writers, 1 process
-    # still unresolved one report later: named by its gid, never by the placeholder
+    # gone and back: its grace starts again; still unresolved after the grace: named by its gid,
+    # never by the placeholder
     w.update([own, ghost])
+    now[0] = 19.5
     problems = w.update([own, ghost])
     assert problems and "unknown publisher at gid 0f0e" in problems[0]
     assert "_NODE_NAME_UNKNOWN_" not in " ".join(problems)

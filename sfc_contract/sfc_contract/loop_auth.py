@@ -39,7 +39,7 @@ import sys
 import time
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Dict, Iterable, Mapping, Optional, Sequence, Tuple
+from typing import Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
 from sfc_contract.authority import MAX_ID_CHARS, MAX_KEY_FILE_BYTES, MIN_KEY_BYTES, TAG_BYTES, KeyFileError, new_key
 from sfc_contract.narx import OUTPUT_NAMES
@@ -406,6 +406,26 @@ def alarm_in(window: Mapping[Tuple[str, str], int]) -> bool:
 
 # ------------------------------------------------------------------------------------ publishers
 PLACEHOLDER_NAMES = ("_NODE_NAME_UNKNOWN_", "_NODE_NAMESPACE_UNKNOWN_")
+#: how long a publisher may stay unresolved -- its endpoint discovered, its node name not yet (a
+#: loaded host, a lossy link to another host: seconds) -- before it is reported as "unknown
+#: publisher at gid ..."; a rogue that sends anything is refused and alarmed on at once anyway
+UNRESOLVED_GRACE_S = 10.0
+
+
+class UnresolvedGids:
+    """Endpoint gids whose node names the graph has not resolved, by how long they have been so:
+    :meth:`update` takes the gids unresolved now and returns those unresolved for at least
+    ``grace_s`` (a gid that resolves or goes away is forgotten). ``clock``: seconds, monotonic."""
+
+    def __init__(self, grace_s: float = UNRESOLVED_GRACE_S, clock=time.monotonic):
+        self.grace_s = float(grace_s)
+        self.clock = clock
+        self._since: Dict[str, float] = {}
+
+    def update(self, gids) -> List[str]:
+        now = self.clock()
+        self._since = {g: self._since.get(g, now) for g in gids}
+        return sorted(g for g, t in self._since.items() if now - t >= self.grace_s)
 
 
 @dataclass(frozen=True)
@@ -436,14 +456,15 @@ class PublisherWatch:
 
     :meth:`update` takes the graph's current endpoints; a publisher whose node name the graph has
     not resolved yet (the placeholder names of a participant still being discovered) is counted as
-    foreign only when it is still unresolved at the next update (by gid), then named "unknown
-    publisher at gid ..."; a resolved foreign node is named at once; two publishers with the
-    producer's own name are an alarm (gids listed)."""
+    foreign only once it has stayed unresolved for ``grace_s`` (:class:`UnresolvedGids`), then
+    named "unknown publisher at gid ..."; a resolved foreign node is named at once; two publishers
+    with the producer's own name are an alarm (gids listed)."""
 
-    def __init__(self, topic: str, producer: str):
+    def __init__(self, topic: str, producer: str, grace_s: float = UNRESOLVED_GRACE_S,
+                 clock=time.monotonic):
         self.topic = topic
         self.producer = producer
-        self._pending: set = set()
+        self._unresolved = UnresolvedGids(grace_s, clock)
         self.foreign: Tuple[str, ...] = ()
         self.problems: Tuple[str, ...] = ()
 
@@ -451,8 +472,7 @@ class PublisherWatch:
         own = [e for e in endpoints if e.resolved and e.node.rsplit("/", 1)[-1] == self.producer]
         foreign = [e.label() for e in endpoints if e.resolved and e.node.rsplit("/", 1)[-1] != self.producer]
         unresolved = {e.gid for e in endpoints if not e.resolved}
-        foreign += [f"unknown publisher at gid {g or '?'}" for g in sorted(unresolved & self._pending)]
-        self._pending = unresolved
+        foreign += [f"unknown publisher at gid {g or '?'}" for g in self._unresolved.update(unresolved)]
         problems = []
         if foreign:
             problems.append(f"not {self.producer!r} on {self.topic}: {', '.join(sorted(foreign)[:8])}")

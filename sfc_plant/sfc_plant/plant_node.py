@@ -129,7 +129,7 @@ class PlantNode(Node):
                              report_period_s=self.config.authority_report_period_s, extra_keys=op_key)
         self.auth.subscribe(ModeRequest, MODE_REQUEST, self._on_mode_request, topics.volatile(10))
         self._sfc_internal_set = False
-        self._unresolved = set()      # gids of /sfc/setpoint publishers whose names were not resolved yet
+        self._unresolved = la.UnresolvedGids()   # /sfc/setpoint publishers whose names are not resolved yet
         self.sub_setpoint = self.create_subscription(FlowSetpoint, topics.SETPOINT, self._on_setpoint,
                                                      QOS_SETPOINT_SUB, raw=True)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -159,13 +159,12 @@ class PlantNode(Node):
     def _setpoint_publishers(self) -> list:
         """Fully qualified node names of the /sfc/setpoint publishers the graph shows. A publisher
         whose node the graph has not resolved yet (placeholder names while a participant is being
-        discovered) is listed only when it is still unresolved one report later, as "unknown
+        discovered) is listed only once it has stayed unresolved for UNRESOLVED_GRACE_S, as "unknown
         publisher at gid ..." (never the placeholder: that was a false alarm naming nobody)."""
         eps = endpoints(self, topics.SETPOINT)
-        unresolved = {e.gid for e in eps if not e.resolved}
         names = [e.node for e in eps if e.resolved]
-        names += [f"unknown publisher at gid {g}" for g in sorted(unresolved & self._unresolved)]
-        self._unresolved = unresolved
+        names += [f"unknown publisher at gid {g}" for g in
+                  self._unresolved.update({e.gid for e in eps if not e.resolved})]
         return names
 
     def _on_startup_tick(self):
