@@ -90,14 +90,18 @@ def test_simulate_never_replaces_an_output_without_force(tmp_path, schedule, cap
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.csv", "out.csv"]   # no temp left
 
 
-def test_generate_and_train_refuse_an_existing_output_before_working(tmp_path, capsys):
+def test_generate_and_train_refuse_an_existing_output_before_working(tmp_path, capsys, monkeypatch):
+    from sfc_training import datagen
     from sfc_training.cli import generate_main, train_main
 
     out = tmp_path / "d.npz"
     out.write_bytes(b"old")
-    t0 = time.monotonic()
+
+    def no_generation(*_args, **_kwargs):
+        raise AssertionError("generated before refusing the existing output")
+
+    monkeypatch.setattr(datagen, "generate", no_generation)   # refused, not generated then refused
     assert generate_main(["--out", str(out), "--samples", "100000", "--no-progress"]) == 2
-    assert time.monotonic() - t0 < 30                      # refused, not generated then refused
     err = one_line(capsys)
     assert str(out) in err and "exists" in err
     assert out.read_bytes() == b"old"
