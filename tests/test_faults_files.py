@@ -139,13 +139,18 @@ def test_interrupted_simulate_leaves_nothing_at_the_output(tmp_path, schedule, s
     p = subprocess.Popen([SFC, "simulate", "--inputs", str(schedule), "--output", str(out),
                           "--duration", "5000000", "--no-progress"], stderr=subprocess.PIPE,
                          text=True, stdin=subprocess.DEVNULL)
-    end = time.monotonic() + 120
-    while not any(f.name.startswith(".long.csv") for f in tmp_path.iterdir()):
-        assert time.monotonic() < end and p.poll() is None, p.stderr.read()
-        time.sleep(0.05)
-    time.sleep(1.0)                                    # writing rows now
-    p.send_signal(sig)
-    _out, err = p.communicate(timeout=60)
+    try:
+        end = time.monotonic() + 300                   # a budget against a hang, not a speed
+        while not any(f.name.startswith(".long.csv") for f in tmp_path.iterdir()):
+            assert time.monotonic() < end and p.poll() is None, p.stderr.read()
+            time.sleep(0.05)
+        time.sleep(1.0)                                # writing rows now
+        p.send_signal(sig)
+        _out, err = p.communicate(timeout=120)
+    finally:                                           # never leave a 5e6 s simulation running
+        if p.poll() is None:
+            p.kill()
+            p.wait()
     assert p.returncode == 130 and "interrupted" in err and "Traceback" not in err, err
     assert sorted(f.name for f in tmp_path.iterdir()) == ["in.csv"]
 
