@@ -83,6 +83,15 @@ class RecorderNode(Node):
         self._skipped: set[str] = set()
         self._closed = False
         self.received = 0
+        try:
+            self._start(cfg)
+        except BaseException:
+            # a stop signal (or an error) during the construction: the node object never reaches
+            # run_node's teardown, so finalise the (empty) bag here -- never leave it unfinalised
+            self.writer.close()
+            raise
+
+    def _start(self, cfg) -> None:
         # log time: receive time, or with use_sim_time the latest /clock (sfc_bags.simtime)
         self.sim = SimLogTime() if self.get_parameter("use_sim_time").value else None
         self._timer_group = MutuallyExclusiveCallbackGroup()
