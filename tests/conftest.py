@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import sys
 
 import pytest
@@ -101,3 +102,15 @@ def steady_states(tmp_path_factory):
             made[seed] = str(path)
         return made[seed]
     return get
+
+
+@pytest.fixture(autouse=True)
+def _stop_signal_handlers_restored():
+    """SIGINT / SIGTERM as they were before each test: a test that runs node code in this process
+    (run_node's teardown ignores them) must not leave them ignored, since an ignored signal stays
+    ignored in every process the later tests start."""
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for sig, handler in saved.items():
+        if signal.getsignal(sig) is not handler and handler is not None:
+            signal.signal(sig, handler)

@@ -170,3 +170,29 @@ def test_graph_reports_a_configuration_error_of_a_node(ros_available, ros_domain
         assert node.wait(timeout=60) == 2
     assert "sfc_responder: configuration error: parameter trigger='sometimes'" in node.output()
     assert "Traceback" not in node.output()
+
+
+def test_a_node_started_by_a_launcher_that_ignores_sigint_still_stops_on_it(tmp_path, ros_domain):
+    """An ignored signal stays ignored across exec: the launcher gives its nodes the default
+    SIGINT / SIGTERM back (a background `sfc run &` in a script ignores SIGINT), so Ctrl-C and
+    Graph.stop reach them."""
+    import signal
+
+    from sfc_ros.launcher import Graph
+
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with Graph(ros_domain, str(tmp_path / "logs")) as graph:
+            for hold in (True, False):
+                node = graph.start(f"estimator_{hold}", "sfc_estimator", "estimator_node",
+                                   {"use_sim_time": True}, hold_signals=hold)
+                if not hold:     # unheld, a signal before Python is up kills it as Python does
+                    import time
+
+                    end = time.monotonic() + 120         # a budget against a hang
+                    while "estimator ready" not in node.output() and time.monotonic() < end:
+                        time.sleep(0.05)
+                node.send_signal(signal.SIGINT)
+                assert node.wait(timeout=120) == 0, node.tail()
+    finally:
+        signal.signal(signal.SIGINT, old)
