@@ -133,12 +133,19 @@ def test_analyze_replaces_an_analysis_but_no_other_directory(tmp_path, capsys):
 
 
 # ------------------------------------------------------------------ interrupted
+def _default_stop_signals() -> None:
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_interrupted_simulate_leaves_nothing_at_the_output(tmp_path, schedule, sig):
     out = tmp_path / "long.csv"
+    # as a shell starts a foreground command: SIGINT / SIGTERM at their defaults, whatever this
+    # process has (an ignored signal would stay ignored in the child)
     p = subprocess.Popen([SFC, "simulate", "--inputs", str(schedule), "--output", str(out),
                           "--duration", "5000000", "--no-progress"], stderr=subprocess.PIPE,
-                         text=True, stdin=subprocess.DEVNULL)
+                         text=True, stdin=subprocess.DEVNULL, preexec_fn=_default_stop_signals)
     try:
         end = time.monotonic() + 300                   # a budget against a hang, not a speed
         while not any(f.name.startswith(".long.csv") for f in tmp_path.iterdir()):
