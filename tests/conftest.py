@@ -109,8 +109,12 @@ def _stop_signal_handlers_restored():
     """SIGINT / SIGTERM as they were before each test: a test that runs node code in this process
     (run_node's teardown ignores them) must not leave them ignored, since an ignored signal stays
     ignored in every process the later tests start."""
-    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    stop = {signal.SIGINT, signal.SIGTERM}
+    saved = {sig: signal.getsignal(sig) for sig in stop}
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, set()) & stop
     yield
     for sig, handler in saved.items():
         if signal.getsignal(sig) is not handler and handler is not None:
             signal.signal(sig, handler)
+    if stop - blocked:      # nor blocked: a blocked mask is inherited by every child too
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, stop - blocked)

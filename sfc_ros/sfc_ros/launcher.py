@@ -276,6 +276,7 @@ def _default_stop_signals() -> None:
     that no Ctrl-C, ``ros2 launch`` or ``Graph.stop`` can stop gracefully."""
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})   # nor blocked
 
 
 def _hold_stop_signals() -> None:
