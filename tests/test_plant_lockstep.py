@@ -124,6 +124,30 @@ def test_startup_gives_up_waiting_after_the_timeout(steady_file):
     assert "only 0 outlet subscribers" in acts[0].text
 
 
+def test_startup_waits_for_the_named_subscribers_not_only_their_count(steady_file):
+    # a foreign outlet subscriber (a ros2 topic echo, a rogue) makes the count; the recorder is not there
+    loop, clock = make_loop(steady_file, startup_min_outlet_subscribers=2, startup_settle_s=0.5,
+                            startup_timeout_s=10.0, startup_outlet_subscriber_nodes="sfc_estimator,sfc_recorder")
+    missing = ["sfc_recorder on /sfc/plant/outlet"]
+    loop.on_startup_tick(2, 0, 0, missing)
+    clock.advance(5.0)
+    assert startup_kinds(loop.on_startup_tick(2, 0, 0, missing)) == [] and loop.phase == "startup"
+    assert startup_kinds(loop.on_startup_tick(3, 0, 0, [])) == []       # there now: settling
+    clock.advance(0.5)
+    acts = [a for a in loop.on_startup_tick(3, 0, 0, []) if not isinstance(a, ls.PublishClock)]
+    assert kinds(acts) == ["PublishSample", "StartTimers", "Log"] and acts[0].step == 0
+
+
+def test_startup_timeout_names_the_missing_subscriber(steady_file):
+    loop, clock = make_loop(steady_file, startup_timeout_s=3.0, startup_outlet_subscriber_nodes="sfc_recorder")
+    loop.on_startup_tick(5, 0, 0, ["sfc_recorder on /sfc/plant/outlet"])
+    clock.advance(3.1)
+    acts = [a for a in loop.on_startup_tick(5, 0, 0, ["sfc_recorder on /sfc/plant/outlet"])
+            if not isinstance(a, ls.PublishClock)]
+    assert kinds(acts) == ["Log", "PublishSample", "StartTimers", "Log"]
+    assert "not yet subscribed: sfc_recorder on /sfc/plant/outlet" in acts[0].text
+
+
 # ------------------------------------------------------------------------------------ lockstep
 def test_answers_advance_at_once_and_equal_the_simulator(steady_file):
     loop, clock, _ = started(steady_file)

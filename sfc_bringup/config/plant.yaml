@@ -32,6 +32,8 @@ sfc_plant:
     startup_min_setpoint_publishers: 0  # wait for this many setpoint publishers before step 0
     startup_min_diagnostics_subscribers: 0  # and this many /sfc/mpc/diagnostics subscribers (a recorder)
     startup_min_input_subscribers: 0    # and this many matched on applied_setpoint and feed each
+    startup_outlet_subscriber_nodes: ""       # and these nodes (comma-separated) subscribed to the outlet
+    startup_diagnostics_subscriber_nodes: ""  # and these to /sfc/mpc/diagnostics (sfc run names its own)
     startup_timeout_s: 30.0          # longest wall wait for the two conditions above
     startup_settle_s: 0.5            # wall delay after they hold, before step 0
     exit_linger_s: 0.5               # after max_steps: wall time to deliver the last messages

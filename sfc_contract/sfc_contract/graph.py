@@ -14,10 +14,11 @@ start, and when the run is over. Every way of running the loop reads this one sp
 
 Start-up is gated by the plant itself, so it holds however the processes are started (all at
 once by ``ros2 launch``, one after the other by ``sfc run``): it publishes step 0 only once its
-outlet has ``startup_min_outlet_subscribers`` subscribers (the estimator, the recorder, the
-bridge), the commanding controller's setpoint publisher is up (the MPC creates it once its NLP is
-built) and ``/sfc/mpc/diagnostics`` has ``startup_min_diagnostics_subscribers`` subscribers (the
-recorder and the bridge subscribe to a topic once it appears, after the MPC created it), or
+outlet has ``startup_min_outlet_subscribers`` subscribers and among them the estimator, the
+recorder and the bridge by name (``startup_outlet_subscriber_nodes``), the commanding
+controller's setpoint publisher is up (the MPC creates it once its NLP is built) and
+``/sfc/mpc/diagnostics`` is subscribed by the recorder and the bridge (by count and by name; they
+subscribe to a topic once it appears, after the MPC created it), or
 ``startup_timeout_s`` passed. The run ends when the plant has published its last step and exits;
 then the others are stopped, the recorder last, so it still records what they send to the end.
 """
@@ -138,8 +139,12 @@ def closed_loop_graph(scenario: Scenario, model_kind: str, *, model_path: str = 
     files = dict(params_files or {})
     controller = "open_loop" if open_loop else "mpc"
     listeners = int(record) + int(live)      # the recorder and the bridge subscribe to every topic
+    # by name too: a count alone is also met by a foreign subscriber (a ros2 topic echo, a rogue)
+    listener_names = [NODE_TABLE[r][2] for r, on in (("recorder", record), ("bridge", live)) if on]
     plant = dict(scenario.plant_parameters(),
                  startup_min_outlet_subscribers=1 + listeners,
+                 startup_outlet_subscriber_nodes=",".join([NODE_TABLE["estimator"][2], *listener_names]),
+                 startup_diagnostics_subscriber_nodes=",".join(listener_names),
                  startup_min_setpoint_publishers=1,
                  startup_min_diagnostics_subscribers=listeners,
                  # the same readers on the estimator's inputs, matched (on a lossy link to another

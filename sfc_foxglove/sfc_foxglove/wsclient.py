@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import base64
 import json
+import re
 import signal
 import socket
 import struct
@@ -31,6 +32,8 @@ OP_MESSAGE_DATA = 0x01
 OP_TIME = 0x02
 _MSG_HEADER = struct.Struct("<BIQ")     # opcode, subscription id, log time [ns]
 _TIME = struct.Struct("<BQ")
+_UNKNOWN_CHANNEL = re.compile(r"unknown channel(?: id)?:\s*(\d+)", re.IGNORECASE)
+_MAX_RESUBSCRIBE = 5
 
 
 @dataclass
@@ -69,6 +72,7 @@ class FoxgloveClient:
         self.graph_updates = 0
         self.closed = False
         self._next_sub = 1
+        self._resubscribed: dict[int, int] = {}      # channel id -> subscriptions re-sent
 
     # ------------------------------------------------------------------------------- receiving
     def poll(self, timeout: Optional[float] = 1.0) -> bool:
@@ -129,6 +133,7 @@ class FoxgloveClient:
                     del self.subscriptions[sid]
         elif op == "status":
             self.statuses.append(msg)
+            self._retry_refused_subscription(str(msg.get("message", "")))
         elif op == "parameterValues":
             if msg.get("id") is not None:
                 self.parameter_replies[msg["id"]] = msg.get("parameters", [])
@@ -160,6 +165,22 @@ class FoxgloveClient:
             subs.append({"id": sid, "channelId": cid})
         if subs:
             self._send({"op": "subscribe", "subscriptions": subs})
+
+    def _retry_refused_subscription(self, text: str) -> None:
+        """The server refused a subscription to a channel it had just advertised ("Unknown channel
+        ID: N": foxglove-sdk can send a channel's advertise before the channel is in the map its
+        subscribe handler reads, so a client that subscribes at once may lose the race). The channel
+        is still advertised here, so subscribe again, a few times at most."""
+        m = _UNKNOWN_CHANNEL.search(text)
+        if m is None:
+            return
+        cid = int(m.group(1))
+        if cid not in self.channels or self._resubscribed.get(cid, 0) >= _MAX_RESUBSCRIBE:
+            return
+        self._resubscribed[cid] = self._resubscribed.get(cid, 0) + 1
+        for sid in [s for s, c in self.subscriptions.items() if c == cid]:
+            del self.subscriptions[sid]
+        self._subscribe_channels([cid])
 
     def subscribe(self, topics: Iterable[str]) -> None:
         """Subscribe to these topics now and whenever they are (re-)advertised."""

@@ -96,6 +96,14 @@ class PlantNodeConfig:
         0, "wait (up to startup_timeout_s) for this many /sfc/mpc/diagnostics subscribers before "
         "publishing step 0 (a recorder subscribes to the topic once the controller created it)",
         lo=0, hi=1000)
+    startup_outlet_subscriber_nodes: str = param(
+        "", "comma-separated node names that must each have a subscription on /sfc/plant/outlet "
+        "before step 0 (e.g. 'sfc_estimator,sfc_recorder'; a leading '/' compares the fully "
+        "qualified name). A count alone is also met by any other subscriber (a ros2 topic echo, a "
+        "rogue), which let step 0 out before the recorder was there. '' = counts only")
+    startup_diagnostics_subscriber_nodes: str = param(
+        "", "comma-separated node names that must each have a subscription on /sfc/mpc/diagnostics "
+        "before step 0 (the recorder, the bridge). '' = counts only")
     startup_min_input_subscribers: int = param(
         0, "wait (up to startup_timeout_s) until /sfc/plant/applied_setpoint and /sfc/plant/feed (the "
         "estimator's inputs besides the outlet) each have this many matched subscribers before "

@@ -397,9 +397,10 @@ class PlantLoop:
 
     # -------------------------------------------------------------------------------- events
     def on_startup_tick(self, outlet_subscribers: int, setpoint_publishers: int,
-                        diagnostics_subscribers: int = 0) -> List:
+                        diagnostics_subscribers: int = 0, missing_nodes: Sequence[str] = ()) -> List:
         """Startup: publish /clock; once the graph is ready (or the startup timeout passed) and
-        settled, publish step 0 and start the step timers."""
+        settled, publish step 0 and start the step timers. ``missing_nodes``: the named subscribers
+        (startup_*_subscriber_nodes) the graph does not show yet, as 'node on topic'."""
         out: list = []
         if self.phase != "startup":
             return out
@@ -408,7 +409,8 @@ class PlantLoop:
         waited = self.clock() - self.started_wall
         ready = (outlet_subscribers >= cfg.startup_min_outlet_subscribers
                  and setpoint_publishers >= cfg.startup_min_setpoint_publishers
-                 and diagnostics_subscribers >= cfg.startup_min_diagnostics_subscribers)
+                 and diagnostics_subscribers >= cfg.startup_min_diagnostics_subscribers
+                 and not missing_nodes)
         if not ready and waited < cfg.startup_timeout_s:
             return out
         if not ready and self.ready_since is None:
@@ -416,8 +418,9 @@ class PlantLoop:
                 f"startup: after {waited:.1f} s only {outlet_subscribers} outlet subscribers / "
                 f"{setpoint_publishers} setpoint publishers / {diagnostics_subscribers} diagnostics "
                 f"subscribers (wanted {cfg.startup_min_outlet_subscribers} / "
-                f"{cfg.startup_min_setpoint_publishers} / {cfg.startup_min_diagnostics_subscribers}); "
-                "starting anyway")))
+                f"{cfg.startup_min_setpoint_publishers} / {cfg.startup_min_diagnostics_subscribers})"
+                + (f", not yet subscribed: {', '.join(missing_nodes)}" if missing_nodes else "")
+                + "; starting anyway")))
         if self.ready_since is None:
             self.ready_since = self.clock()
         if self.clock() - self.ready_since < cfg.startup_settle_s:

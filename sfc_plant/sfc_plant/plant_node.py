@@ -181,7 +181,20 @@ class PlantNode(Node):
         inputs = min(self.pub_applied.get_subscription_count(), self.pub_feed.get_subscription_count())
         if inputs < self.config.startup_min_input_subscribers:
             outlet = 0      # not ready: as if the outlet had no subscriber yet
-        self.loop.on_startup_tick(outlet, publishers, self.count_subscribers(topics.MPC_DIAGNOSTICS))
+        missing = (self._missing_subscribers(topics.OUTLET, self.config.startup_outlet_subscriber_nodes)
+                   + self._missing_subscribers(topics.MPC_DIAGNOSTICS,
+                                               self.config.startup_diagnostics_subscriber_nodes))
+        self.loop.on_startup_tick(outlet, publishers, self.count_subscribers(topics.MPC_DIAGNOSTICS), missing)
+
+    def _missing_subscribers(self, topic: str, wanted: str) -> list:
+        """The names of ``wanted`` (comma-separated) without a subscription on ``topic`` in the graph,
+        as 'name on topic'."""
+        names = [n.strip() for n in wanted.split(",") if n.strip()]
+        if not names:
+            return []
+        present = [i.node_namespace.rstrip("/") + "/" + i.node_name
+                   for i in self.get_subscriptions_info_by_topic(topic)]
+        return [f"{n} on {topic}" for n in names if not any(ls.name_matches(p, n) for p in present)]
 
     def _on_report_tick(self):
         self.loop.on_report_tick(self._setpoint_publishers())
