@@ -30,17 +30,12 @@ step); setpoints may be up to ``realtime_max_setpoint_age_steps`` samples old. A
 samples the loop finishes (:class:`Finish`: stop the step timers, linger) and then asks the node to
 exit (:class:`Exit`).
 
-Command authority (docs/authority.md): with a key (``authority_key_file``, a
-:class:`sfc_contract.authority.Verifier`) a setpoint is applied only if its strings are within their
-bounds, its tag verifies under the key of the id that commands in the current ``command_mode``
-(``authority_controller``: mpc / fallback setpoints; ``authority_operator`` in manual mode: manual
-setpoints), its sequence number is above the last one accepted from that id, and it answers the step
-the plant waits for. The cheap checks come first (string lengths, then the tag), nothing of a refused
-setpoint is copied into a message or a log line, and refusals are not reported one by one: they are
-counted per category and :meth:`PlantLoop.on_report_tick` reports the counts of the period with the
-/sfc/setpoint publishers (any but the commanding node is an alarm) as one :class:`PublishAuthority`
-and at most one log line. Without a key (authority off, development) every valid setpoint of a
-contract source is applied, as before, in controller mode; in manual mode only manual ones.
+Command authority (docs/authority.md): which setpoint is applied and from whom, the refusals and
+their counts, the alarm and the command mode are decided by the loop's
+:class:`sfc_plant.command_authority.CommandAuthority`; the loop asks it about every setpoint it
+receives and adds what is about steps and time (the answered step, the lockstep wait, a controller
+gone for ``controller_lost_timeout_s``). The events and actions are :mod:`sfc_plant.actions`,
+exported here too.
 
 Every wall-time decision reads the injected ``clock`` (seconds, monotonic), so the tests drive the
 loop with a fake clock and a real simulator, without processes.
@@ -49,147 +44,37 @@ from __future__ import annotations
 
 import math
 import time
-from collections import Counter
-from dataclasses import dataclass
 from typing import Callable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
 from sfc_contract import authority as au
 from sfc_contract.narx import OUTPUT_NAMES
-from sfc_plant.config import COMMAND_MODES, PlantNodeConfig, authority_id, build_verifier
+from sfc_plant.actions import (
+    Exit,
+    Finish,
+    Log,
+    PublishApplied,
+    PublishAuthority,
+    PublishClock,
+    PublishSample,
+    RefuseSetpoint,
+    RestartTimeout,
+    Setpoint,
+    StartTimers,
+)
+from sfc_plant.command_authority import MAX_MESSAGE_CHARS, CommandAuthority, bounded, name_matches
+from sfc_plant.config import PlantNodeConfig, build_verifier
 from sfc_plant.plant_core import Feed, Flows, PlantRunner, classify_setpoint
+
+__all__ = [    # the node's vocabulary: the loop, its events' and actions' types, what it reports with
+    "EXIT_CONTROLLER_LOST", "MAX_MESSAGE_CHARS", "STARTUP_TICK_S", "CommandAuthority", "Exit", "Finish",
+    "Log", "PlantLoop", "PublishApplied", "PublishAuthority", "PublishClock", "PublishSample",
+    "RefuseSetpoint", "RestartTimeout", "Setpoint", "StartTimers", "name_matches",
+]
 
 #: the startup poll period [s] the node's startup timer uses
 STARTUP_TICK_S = 0.02
-#: refusal categories that raise the authority alarm (someone who may not command tried)
-ALARM_CATEGORIES = (au.OVERSIZED, au.UNSIGNED, au.UNKNOWN_CONTROLLER, au.BAD_TAG, au.REPLAYED)
-#: bounds of what a report carries: publishers listed, characters of a name, of a detail, of a message
-MAX_LISTED = 16
-MAX_NAME_CHARS = 100
-MAX_DETAIL_CHARS = 240
-MAX_MESSAGE_CHARS = 480
-#: sources each command mode applies when the authority is on
-MODE_SOURCES = {"controller": ("mpc", "fallback"), "manual": ("manual",)}
-
-
-def _bounded(text: str, n: int) -> str:
-    return text if len(text) <= n else text[: n - 3] + "..."
-
-
-def name_matches(full_name: str, wanted: str) -> bool:
-    """Whether a publisher's fully qualified node name is ``wanted`` (a name with a leading '/'
-    compares the fully qualified name, one without only the last part)."""
-    if wanted.startswith("/"):
-        return full_name == wanted
-    return full_name.rsplit("/", 1)[-1] == wanted
-
-
-@dataclass(frozen=True)
-class Setpoint:
-    """The fields of a received FlowSetpoint (stamp in seconds; 0 = not set)."""
-
-    q_pm_m3s: float
-    q_air_m3s: float
-    q_tm_m3s: float
-    source: str
-    step: int
-    stamp_s: float
-    controller_id: str = ""          # the signer ('' = unsigned)
-    sequence: int = 0                # the signer's sequence number
-    auth_tag: bytes = b""            # HMAC-SHA256 (sfc_contract.authority), b"" = none
-    stamp_ns: Optional[int] = None   # the exact stamp [ns] the tag covers (None: from stamp_s)
-
-
-# ---------------------------------------------------------------------------------------- actions
-@dataclass(frozen=True)
-class PublishClock:
-    """Publish /clock at t_s."""
-
-    t_s: float
-
-
-@dataclass(frozen=True)
-class PublishSample:
-    """Publish step k: feed, outlet, PSD, then the step status on /diagnostics."""
-
-    step: int
-    t_s: float
-    feed: Feed
-    y: np.ndarray                   # outputs in OUTPUT_NAMES order (noise included)
-    particle_count: int
-    psd_edges_m: np.ndarray
-    psd_counts: np.ndarray
-    warn: bool
-    message: str
-    diagnostics: Tuple[Tuple[str, str], ...]
-
-
-@dataclass(frozen=True)
-class PublishApplied:
-    """Publish the flows applied during [t_k, t_k+1) (step k, stamp t_k), before advancing."""
-
-    step: int
-    t_s: float
-    flows: Flows
-    held: bool = False              # the previous setpoint is held for this step (flows.source is its)
-    hold_reason: str = ""
-
-
-@dataclass(frozen=True)
-class RefuseSetpoint:
-    """A setpoint was refused (counted per category; the node publishes nothing per refusal: the
-    counts go out with the next :class:`PublishAuthority`)."""
-
-    setpoint: Setpoint
-    reason: str
-    category: str = ""
-
-
-@dataclass(frozen=True)
-class PublishAuthority:
-    """The command authority report of a period on /diagnostics (stamp t_s: the plant's time)."""
-
-    t_s: float
-    level: str                      # "ok" | "warn" | "error" (the alarm)
-    message: str
-    diagnostics: Tuple[Tuple[str, str], ...]
-
-
-@dataclass(frozen=True)
-class Log:
-    level: str                      # "info" | "warn"
-    text: str
-    throttled: str = ""             # a repeating report ("refusals", "publishers"): the node
-                                    # rate-limits each kind once more ('' = a one-off line)
-
-
-@dataclass(frozen=True)
-class StartTimers:
-    """Step 0 is out: stop the startup timer, start the step timers (None = not wanted)."""
-
-    timeout_s: Optional[float] = None
-    realtime_period_s: Optional[float] = None
-    clock_period_s: Optional[float] = None
-
-
-@dataclass(frozen=True)
-class RestartTimeout:
-    """Lockstep: a new wait began, restart the timeout timer."""
-
-
-@dataclass(frozen=True)
-class Finish:
-    """max_steps reached: stop the step timers, call on_linger_done after linger_s."""
-
-    linger_s: float
-
-
-@dataclass(frozen=True)
-class Exit:
-    """The linger is over: stop the linger timer, the node may exit."""
-
-
 #: the plant's exit code when its controller was lost (controller_lost_timeout_s)
 EXIT_CONTROLLER_LOST = 4
 
@@ -214,19 +99,8 @@ class PlantLoop:
         self.clock = clock
         self._on_action = on_action
         self.lockstep = config.lockstep
-        self.verifier = verifier if verifier is not None else build_verifier(config)
-        self.command_mode = config.command_mode
-        self.controller_id = authority_id(config.authority_controller)
-        self.operator_id = authority_id(config.authority_operator)
-        self.refusals: Counter = Counter()       # per category, since the start
-        self._window: Counter = Counter()        # per category, since the last report
-        self._window_last: dict = {}             # category -> the last refusal's detail
-        self._window_started = clock()
-        self.publishers: Tuple[str, ...] = ()    # /sfc/setpoint publishers at the last report
-        self.unauthorized: Tuple[str, ...] = ()  # of them, those that may not command
-        self.alarm = False
-        self.mode_changes = 0
-        self.last_mode_change = ""
+        self.authority = CommandAuthority(
+            config, verifier if verifier is not None else build_verifier(config), clock())
         self.last_hold_reason = ""
         self.phase = "startup"          # startup | running | done
         self.finished = False
@@ -235,9 +109,6 @@ class PlantLoop:
         # counters (reported on /diagnostics)
         self.misses = 0
         self.held_steps = 0
-        self.refused = 0
-        self.accepted = 0
-        self._last_refused: Optional[Tuple[Setpoint, str, str]] = None    # (setpoint, category, reason)
         self.last_accepted_step = -1
         self.k_published = -1
         self.pending: Optional[Flows] = None     # realtime: latest valid setpoint not yet applied
@@ -250,6 +121,38 @@ class PlantLoop:
         self.sample_wall = clock()               # wall time of the newest sample's publication
         self.last_clock_s = -math.inf
         self.last_feed: Optional[Feed] = None
+
+    # ------------------------------------------------- the authority's state, as the node reads it
+    @property
+    def verifier(self) -> Optional[au.Verifier]:
+        return self.authority.verifier
+
+    @property
+    def command_mode(self) -> str:
+        return self.authority.command_mode
+
+    @property
+    def operator_id(self) -> str:
+        return self.authority.operator_id
+
+    def commanding_id(self) -> str:
+        return self.authority.commanding_id()
+
+    @property
+    def refused(self) -> int:
+        return self.authority.refused
+
+    @property
+    def accepted(self) -> int:
+        return self.authority.accepted
+
+    @property
+    def refusals(self):
+        return self.authority.refusals
+
+    @property
+    def last_refusal(self) -> str:
+        return self.authority.last_refusal
 
     # ------------------------------------------------------------------------------ plumbing
     def _emit(self, out: list, action) -> None:
@@ -275,7 +178,7 @@ class PlantLoop:
             mode=self.config.mode, step=r.step, sim_time_s=f"{r.t_s:.3f}", misses=self.misses,
             held_steps=self.held_steps, refused_setpoints=self.refused,
             accepted_setpoints=self.accepted, last_refusal=self.last_refusal,
-            refused_by_reason=self.refusals_text(), command_mode=self.command_mode,
+            refused_by_reason=self.authority.refusals_text(), command_mode=self.command_mode,
             command_authority="on" if self.verifier is not None else "off (development)",
             hold_reason=self.last_hold_reason,
             step_wall_ms=f"{1e3 * walls[-1]:.3f}" if walls else "",
@@ -320,53 +223,11 @@ class PlantLoop:
             psd_counts=np.asarray(r.outlet.psd_counts, dtype=float),
             warn=bool(event), message=event or f"step {k} ok", diagnostics=diagnostics))
 
-    def refusals_text(self) -> str:
-        """The refusal counts per category since the start, e.g. ``bad_tag=12 stale_step=1``."""
-        return " ".join(f"{c}={n}" for c, n in sorted(self.refusals.items()))
-
-    @staticmethod
-    def _detail(sp: Setpoint, category: str, reason: str) -> str:
-        if category == au.OVERSIZED:        # never quote an oversized field
-            return f"step {sp.step}: {reason}"
-        if sp.controller_id:
-            return f"step {sp.step} source {sp.source!r} controller_id {sp.controller_id!r}: {reason}"
-        return f"step {sp.step} source {sp.source!r}: {reason}"
-
-    @property
-    def last_refusal(self) -> str:
-        """The newest refusal: step, source, controller id and reason ('' before the first)."""
-        return "" if self._last_refused is None else self._detail(*self._last_refused)
-
     def _refuse(self, out: list, sp: Setpoint, category: str, reason: str) -> List:
-        """Count a refusal. Nothing is published and nothing formatted per refusal (a flood costs
-        counts): :meth:`on_report_tick` reports the counts of the period and the last of each
-        category. The RefuseSetpoint is returned, not passed to ``on_action``."""
-        self.refused += 1
-        self.refusals[category] += 1
-        self._window[category] += 1
-        self._last_refused = self._window_last[category] = (sp, category, reason)
-        out.append(RefuseSetpoint(sp, reason, category))
+        """Count a refusal (:meth:`CommandAuthority.refuse`). The RefuseSetpoint is returned, not
+        passed to ``on_action``."""
+        out.append(self.authority.refuse(sp, category, reason))
         return out
-
-    def commanding_id(self) -> str:
-        """The id whose setpoints the current command mode applies."""
-        return self.controller_id if self.command_mode == "controller" else self.operator_id
-
-    def _authority_refusal(self, sp: Setpoint) -> Optional[Tuple[str, str]]:
-        """(category, reason) if the command authority refuses the setpoint, else None."""
-        if self.verifier is not None:
-            stamp_ns = sp.stamp_ns if sp.stamp_ns is not None else int(round(sp.stamp_s * 1e9))
-            bad = self.verifier.check(sp.step, stamp_ns, sp.q_pm_m3s, sp.q_air_m3s, sp.q_tm_m3s, sp.source,
-                                      sp.sequence, sp.controller_id, sp.auth_tag,
-                                      allowed=(self.commanding_id(),), bounds_checked=True)
-            if bad is not None:
-                return bad
-            if sp.source not in MODE_SOURCES[self.command_mode]:
-                return au.WRONG_MODE, (f"source {sp.source!r} is not applied in command_mode "
-                                       f"{self.command_mode} (only {', '.join(MODE_SOURCES[self.command_mode])})")
-        elif self.command_mode == "manual" and sp.source != "manual":
-            return au.WRONG_MODE, f"source {sp.source!r} is not applied in command_mode manual (only manual)"
-        return None
 
     def _advance(self, out: list, flows: Flows, held: bool = False, hold_reason: str = "") -> List:
         """Publish the applied input u_k, advance the simulator one sample, publish y_{k+1}."""
@@ -392,7 +253,7 @@ class PlantLoop:
             f"max_steps={self.config.max_steps} reached at t={self.runner.t_s:.1f} s (misses "
             f"{self.misses}, refused {self.refused}); throughput: {self.runner.step} steps in "
             f"{wall:.3f} s wall = {self.steps_per_10s_wall():.1f} steps per 10 s; exiting")))
-        out += self.on_report_tick(self.publishers)      # the last period's refusals, before the exit
+        out += self.on_report_tick(self.authority.publishers)      # the last period's refusals, before the exit
         self._emit(out, Finish(max(self.config.exit_linger_s, 1e-3)))
 
     # -------------------------------------------------------------------------------- events
@@ -443,7 +304,7 @@ class PlantLoop:
         """A setpoint arrived: refuse it with a reason, or accept it (lockstep: advance now;
         realtime: apply at the next sample tick)."""
         out: list = []
-        bad = au.check_bounds(sp.source, sp.controller_id, sp.auth_tag)     # lengths only
+        bad = self.authority.screen(sp)     # lengths only
         if bad is not None:
             return self._refuse(out, sp, *bad)
         if self.phase != "running":
@@ -451,7 +312,7 @@ class PlantLoop:
                 # nothing is published yet, so nothing can be answered
                 self._refuse(out, sp, "not_started", "plant not started yet (no sample published)")
             return out
-        bad = self._authority_refusal(sp)
+        bad = self.authority.check(sp)
         if bad is not None:
             return self._refuse(out, sp, *bad)
         r = self.runner
@@ -462,11 +323,9 @@ class PlantLoop:
                                 sample_time_s=r.sample_time_s)
         if bad is not None:
             return self._refuse(out, sp, *bad)
-        if self.verifier is not None:
-            self.verifier.accept(sp.controller_id, int(sp.sequence))
+        self.authority.accept(sp)
         flows = Flows(float(sp.q_pm_m3s), float(sp.q_air_m3s), float(sp.q_tm_m3s), source=sp.source,
                       step=int(sp.step), controller_id=sp.controller_id, sequence=int(sp.sequence))
-        self.accepted += 1
         self.last_accepted_step = int(sp.step)
         self.pending = flows
         if self.lockstep:
@@ -525,87 +384,23 @@ class PlantLoop:
         """``command_mode`` changed (a parameter set): log who/when as a warning and report at once.
         ValueError for a mode that is not one of COMMAND_MODES."""
         out: list = []
-        if mode not in COMMAND_MODES:
-            raise ValueError(f"command_mode {mode!r} is not one of {', '.join(COMMAND_MODES)}")
-        if mode == self.command_mode:
+        log = self.authority.set_mode(mode, who, self.runner.step, self.runner.t_s)
+        if log is None:
             return out
-        old, self.command_mode = self.command_mode, mode
-        self.mode_changes += 1
-        r = self.runner
-        self.last_mode_change = _bounded(
-            f"{old} -> {mode} at plant step {r.step} (sim t={r.t_s:.1f} s)" + (f", {who}" if who else ""),
-            MAX_DETAIL_CHARS)
-        self._emit(out, Log("warn", f"command_mode {self.last_mode_change}: now only the "
-                                    f"{'/'.join(MODE_SOURCES[mode])} setpoints of {self.commanding_id()!r} "
-                                    "are applied"))
-        out += self.on_report_tick(self.publishers, restart_window=False)
+        self._emit(out, log)
+        out += self.on_report_tick(self.authority.publishers, restart_window=False)
         return out
 
     def on_report_tick(self, publishers: Sequence[str] = (), restart_window: bool = True) -> List:
-        """The command authority report: refusals per category since the last report, the
-        /sfc/setpoint publishers (fully qualified node names from the graph; any but the commanding
-        node, or more than one of it, is an alarm), the mode. One :class:`PublishAuthority`, a log
-        line when something was refused and one when the unauthorized publishers change."""
+        """The command authority report (:meth:`CommandAuthority.report`: one
+        :class:`PublishAuthority`, a log line when something was refused and one when the
+        unauthorized publishers change), then the check for a lost controller."""
         out: list = []
         now = self.clock()
-        window_s = now - self._window_started
-        names = tuple(_bounded(str(p), MAX_NAME_CHARS) for p in list(publishers)[:MAX_LISTED])
-        extra = max(0, len(publishers) - MAX_LISTED)
-        allowed = (self.config.authority_controller,) + (
-            (self.config.authority_operator,) if self.command_mode == "manual" else ())
-        unauthorized = tuple(n for n in names if not any(name_matches(n, a) for a in allowed))
-        commanders = sum(name_matches(n, allowed[-1]) for n in names)
-        if unauthorized != self.unauthorized and unauthorized:
-            self._emit(out, Log("warn", _bounded(
-                f"unauthorized publisher(s) on /sfc/setpoint: {', '.join(unauthorized)}"
-                + (f" (+{extra} more)" if extra else "") + f"; only {allowed[-1]!r} commands "
-                f"(command_mode {self.command_mode})", MAX_MESSAGE_CHARS), throttled="publishers"))
-        self.publishers, self.unauthorized = names, unauthorized
-        window = self._window
-        n_window = sum(window.values())
-        alarm_refusals = sum(window[c] for c in ALARM_CATEGORIES)
-        problems = []
-        if unauthorized:
-            problems.append(f"not the controller on /sfc/setpoint: {', '.join(unauthorized)}")
-        if commanders > 1:
-            problems.append(f"{commanders} publishers named {allowed[-1]!r} on /sfc/setpoint")
-        self.alarm = bool(problems or alarm_refusals)
-        ranked = sorted(window.items(), key=lambda kv: (-kv[1], kv[0]))
-        by_cat = ", ".join(f"{c} {n}" for c, n in ranked)
-        if n_window:
-            problems.append(f"refused {n_window} in {window_s:.1f} s ({by_cat})")
-            last = "; ".join(f"{c}: {self._detail(*self._window_last[c])}" for c, _ in ranked[:3])
-            self._emit(out, Log("warn", _bounded(
-                f"refused {n_window} setpoints in the last {window_s:.1f} s ({by_cat}); last: {last}; "
-                f"keeping {self.current_valid().as_ml_min()}", MAX_MESSAGE_CHARS), throttled="refusals"))
-        if self.alarm:
-            level, head = "error", "ALARM"
-        elif problems or self.command_mode == "manual" or self.verifier is None:
-            level, head = "warn", "command authority"
-        else:
-            level, head = "ok", "command authority ok"
-        state = (f"{self.commanding_id()!r} commands (command_mode {self.command_mode}, authority "
-                 f"{'on' if self.verifier is not None else 'OFF'})")
-        message = _bounded(f"{head}: " + "; ".join(problems + [state]), MAX_MESSAGE_CHARS)
-        kv = dict(command_mode=self.command_mode,
-                  command_authority="on" if self.verifier is not None else "off (development)",
-                  commanding=self.commanding_id(), controller=self.config.authority_controller,
-                  operator=self.config.authority_operator,
-                  setpoint_publishers=", ".join(names) + (f" (+{extra} more)" if extra else ""),
-                  unauthorized_publishers=", ".join(unauthorized), window_s=f"{window_s:.3f}",
-                  refused_in_window=n_window, refused_total=self.refused, accepted_setpoints=self.accepted,
-                  refused_by_reason=self.refusals_text(), mode_changes=self.mode_changes,
-                  last_mode_change=self.last_mode_change)
-        for c, n in sorted(window.items()):
-            kv[f"window.{c}"] = n
-            kv[f"last.{c}"] = _bounded(self._detail(*self._window_last[c]), MAX_DETAIL_CHARS)
-        self._emit(out, PublishAuthority(self.runner.t_s, level, message,
-                                         tuple((k, str(v)) for k, v in kv.items())))
-        if restart_window:
-            self._window = Counter()
-            self._window_last = {}
-            self._window_started = now
-        out += self._check_controller(names, allowed[-1], now)
+        for action in self.authority.report(publishers, now, self.runner.t_s, self.current_valid(),
+                                            restart_window=restart_window):
+            self._emit(out, action)
+        out += self._check_controller(self.authority.publishers, self.authority.commander_node(), now)
         return out
 
     def _check_controller(self, names: Sequence[str], commander: str, now: float) -> List:
@@ -619,7 +414,7 @@ class PlantLoop:
         if any(name_matches(n, commander) for n in names):
             self._commander_seen = now
         elif self._commander_seen is not None and now - self._commander_seen >= timeout:
-            self.controller_lost = _bounded(
+            self.controller_lost = bounded(
                 f"controller {commander!r} lost: gone from /sfc/setpoint for {now - self._commander_seen:.1f} s "
                 f"(controller_lost_timeout_s {timeout:g}) at step {self.runner.step}, t={self.runner.t_s:.1f} s "
                 f"(misses {self.misses}, the setpoint {self.runner.applied.as_ml_min()} held)", MAX_MESSAGE_CHARS)
