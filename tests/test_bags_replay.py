@@ -66,11 +66,7 @@ def test_replay_reproduces_the_message_sequence(tmp_path, ros_domain):
     running = np.maximum.accumulate(np.array(order))
     worst = int(np.max(running - np.array(order)))
     assert worst <= 20_000_000, f"a message was replayed {worst / 1e6:.1f} ms out of order"
-    # paced at rate 2: no message goes out before its recorded time / 2, so the replayed run is
-    # not shorter than half the recorded one, less the first message's delivery (allowed 1 s; as
-    # fast as possible would be a few ms). Load only stretches it: there is no upper bound.
-    half = ref.duration_ns / 2e9
-    assert got.duration_ns / 1e9 > half - 1.0, (got.duration_ns / 1e9, half)
+    # when each message goes out (its recorded offset / rate): test_the_pacer_sends_nothing_early
 
 
 def test_replay_rate_filter_and_window(tmp_path, ros_domain):
@@ -80,13 +76,52 @@ def test_replay_rate_filter_and_window(tmp_path, ros_domain):
     assert set(t for t, i in got.topics.items() if i.count) == set(topics)
     for topic in topics:
         assert [m.data for m in got.messages([topic])] == [m.data for m in expected[topic]]
-    src = [m.log_time_ns for t in topics for m in expected[t]]
-    span_src = (max(src) - min(src)) / 1e9
-    span_got = got.duration_ns / 1e9
-    assert span_src > 0.5
-    # at rate 0.5 no message goes out before twice its recorded offset: the replayed span is longer
-    # than the recorded one (half of it allowed for the first message's delivery; no upper bound)
-    assert span_got > 1.5 * span_src, (span_got, span_src)
+    # the window leaves messages out (so the equality above says the replay left them out too)
+    ref = open_bag(REFERENCE)
+    assert all(0 < len(expected[t]) < sum(1 for _ in ref.messages([t])) for t in topics)
+
+
+class FakeWall:
+    """A wall clock that moves only when slept on; records every sleep."""
+
+    def __init__(self, t=1000.0):
+        self.t, self.sleeps = t, []
+
+    def __call__(self):
+        return self.t
+
+    def sleep(self, d):
+        self.sleeps.append(d)
+        self.t += d
+
+
+def test_the_pacer_sends_nothing_early():
+    """Each message goes out at its recorded offset from the first divided by the rate, in order;
+    at rate 0 at once; a late start (the machine loaded) sends the overdue ones without waiting."""
+    from sfc_bags.pacing import MAX_SLEEP_S, paced
+
+    ref = open_bag(REFERENCE)
+    msgs = list(ref.messages(comparable_topics()))[:200]
+    offsets = [(m.log_time_ns - msgs[0].log_time_ns) / 1e9 for m in msgs]
+    assert offsets[-1] > 0.5                                  # the reference spans more than that
+    for rate in (2.0, 0.5):
+        wall = FakeWall()
+        sent = [(m, wall()) for m in paced(msgs, rate, clock=wall, sleep=wall.sleep)]
+        assert [m for m, _ in sent] == msgs
+        assert [t - 1000.0 for _, t in sent] == pytest.approx([o / rate for o in offsets], abs=1e-9)
+        assert max(wall.sleeps) <= MAX_SLEEP_S                # a stop is seen between two sleeps
+    wall = FakeWall()
+    assert list(paced(msgs, 0.0, clock=wall, sleep=wall.sleep)) == msgs and wall.sleeps == []
+    # the consumer held up for 0.3 s after the first message: what fell due meanwhile goes at once
+    wall = FakeWall()
+    late = []
+    for i, m in enumerate(paced(msgs, 1.0, clock=wall, sleep=wall.sleep)):
+        late.append(wall() - 1000.0)
+        if i == 0:
+            wall.t += 0.3
+    overdue = [i for i, o in enumerate(offsets) if 0 < o <= 0.3]
+    assert overdue and all(late[i] == pytest.approx(0.3) for i in overdue)
+    assert all(t == pytest.approx(o) for t, o in zip(late, offsets) if o > 0.3)
 
 
 def test_replay_cli_rejects_bad_input(tmp_path, capsys):

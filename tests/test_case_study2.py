@@ -197,12 +197,12 @@ def test_a_worker_without_the_project_is_refused_before_any_task(tmp_path):
                                    "--nthreads", "1", "--no-dashboard"], env=env, cwd=str(tmp_path),
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         try:
-            t0 = time.monotonic()
             proc = sweep(tmp_path / "cs2", "--scheduler", cluster.scheduler_address, "--sizes", "300",
                          "--datasets", "1", timeout=120)
+            # the probe's refusal, not the worker wait's (test_a_scheduler_without_workers_...)
             one_line_exit_2(proc, "worker tcp://", "cannot import sfc_contract",
                             "the worker's environment lacks the project")
-            assert time.monotonic() - t0 < 60
+            assert "no Dask worker connected" not in proc.stderr
             assert not os.path.exists(tmp_path / "cs2" / "data")
         finally:
             os.killpg(worker.pid, signal.SIGTERM)
@@ -220,7 +220,9 @@ def test_a_scheduler_without_workers_is_refused_after_the_wait(tmp_path):
         proc = sweep(tmp_path / "cs2", "--scheduler", cluster.scheduler_address, "--sizes", "300",
                      "--datasets", "1", timeout=120)
         one_line_exit_2(proc, "no Dask worker connected to the scheduler within", "dask worker tcp://")
-        assert WORKER_WAIT_S <= time.monotonic() - t0 < WORKER_WAIT_S + 30
+        # refused only once the wait is over (load can only lengthen it: no upper bound)
+        assert time.monotonic() - t0 >= WORKER_WAIT_S
+        assert f"within {WORKER_WAIT_S:g} s" in proc.stderr, proc.stderr
         assert not os.path.exists(tmp_path / "cs2" / "study.json")
 
 

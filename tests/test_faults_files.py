@@ -198,12 +198,12 @@ def test_analyze_and_repair_on_full_and_read_only_disks(tmp_path, capsys):
 
 def test_run_into_a_read_only_directory_is_refused_before_any_node(tmp_path):
     with tmpfs(tmp_path / "ro", size="64k", read_only=True) as ro:
-        t0 = time.monotonic()
         p = sfc("run", "--steps", "2", "--out", f"{ro}/bag", "--quiet")
         assert p.returncode == 2, p.stdout + p.stderr
         lines = p.stderr.strip().splitlines()
         assert len(lines) == 1 and f"{ro}/bag" in lines[0] and "not writable" in lines[0], lines
-        assert time.monotonic() - t0 < 60
+        # no node ran: every error after the graph started names its logs, and nothing was printed
+        assert "logs in" not in lines[0] and p.stdout == "", (lines, p.stdout)
 
 
 # ------------------------------------------------------------------ the helpers themselves

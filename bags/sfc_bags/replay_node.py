@@ -1,9 +1,9 @@
 """Replay node: plays a bag back onto its original topics with the recorded QoS.
 
 Messages are published as recorded CDR bytes (no deserialisation) in log-time order, paced by their
-recorded log times divided by ``rate`` (``rate`` 0 = as fast as possible).  ``/clock`` is part of the
-bag and replayed like every topic, so nodes with ``use_sim_time`` follow the recorded simulated
-time; with ``clock_from_log_time`` a bag without /clock gets a /clock built from its log times.
+recorded log times divided by ``rate`` (``rate`` 0 = as fast as possible; :mod:`sfc_bags.pacing`).
+``/clock`` is part of the bag and replayed like every topic, so nodes with ``use_sim_time`` follow
+the recorded simulated time; with ``clock_from_log_time`` a bag without /clock gets a /clock built from its log times.
 
 Run:  replay_node --ros-args -p bag:=bags/reference -p rate:=10.0 -p topics:="['/sfc/plant/outlet']"
 """
@@ -24,6 +24,7 @@ from sfc_ros.run import run_node
 from sfc_ros.time import time_msg_from_ns
 
 from .config import ReplayConfig
+from .pacing import paced
 from .reader import BagError, open_bag
 from .rosutil import dict_to_qos, import_msg_type
 
@@ -76,19 +77,11 @@ class ReplayNode(Node):
         if self.wait_s > 0 and not self.wait_for_subscribers():
             missing = [n for n, p in self.pubs.items() if p.get_subscription_count() == 0]
             self.get_logger().warning(f"no subscriber after {self.wait_s} s on {missing}; playing")
-        t_wall0 = time.monotonic()
-        t_log0 = None
         if self.clock_pub is not None:
             from rosgraph_msgs.msg import Clock
-        for m in self.reader.messages(self.topics, self.start_ns, self.end_ns):
+        for m in paced(self.reader.messages(self.topics, self.start_ns, self.end_ns), self.rate):
             if not rclpy.ok():
                 break
-            if t_log0 is None:
-                t_log0 = m.log_time_ns
-            if self.rate > 0:
-                target = t_wall0 + (m.log_time_ns - t_log0) / 1e9 / self.rate
-                while (d := target - time.monotonic()) > 0:
-                    time.sleep(min(d, 0.1))
             if self.clock_pub is not None:
                 self.clock_pub.publish(Clock(clock=time_msg_from_ns(m.log_time_ns)))
             self.pubs[m.topic].publish(m.data)
