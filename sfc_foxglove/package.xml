@@ -15,7 +15,7 @@
   <exec_depend>sfc_interfaces</exec_depend>
   <exec_depend>sfc_contract</exec_depend>
   <exec_depend>sfc_ros</exec_depend>
-  <!-- sfc_bags: msgdefs (the bags' message definitions), rosutil (type import, QoS adaptation) -->
+  <!-- sfc_bags: msgdefs (the bags' message definitions), rosutil (type import, QoS adaptation), simtime (/clock's time) -->
   <exec_depend>sfc_bags</exec_depend>
   <!-- PyPI: foxglove-sdk (module foxglove: the WebSocket server) and websockets (sfc_foxglove.wsclient),
        pinned in requirements.txt / constraints.txt -->

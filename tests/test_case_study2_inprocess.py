@@ -11,32 +11,10 @@ import os
 import numpy as np
 import pytest
 from support.nodes import scenario_file
-
-from sfc_contract import topics
+from support.series import closed_loop_series
 
 STEPS = 20
 SWITCH_AFTER = 10
-
-
-def _graph_series(bag: str) -> dict:
-    from sfc_bags.reader import open_bag
-
-    reader = open_bag(bag)
-    applied = [m for _, m in reader.decoded([topics.APPLIED_SETPOINT])]
-    outlet = [m for _, m in reader.decoded([topics.OUTLET])]
-    feed = [m for _, m in reader.decoded([topics.FEED])]
-    return {
-        "applied_step": np.array([m.step for m in applied], dtype=np.int64),
-        "applied_q_m3s": np.array([(m.q_pm_m3s, m.q_air_m3s, m.q_tm_m3s) for m in applied], dtype=float),
-        "applied_source": [m.source for m in applied],
-        "applied_held": [bool(getattr(m, "held", False)) for m in applied],
-        "outlet_step": np.array([m.step for m in outlet], dtype=np.int64),
-        "outlet_stamp_ns": np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in outlet]),
-        "outlet_y": np.array([(m.t_pm_k, m.t_tm_k, m.c_pm_kgkg, m.d10_m, m.d50_m, m.d90_m) for m in outlet],
-                             dtype=float),
-        "particle_count": np.array([m.particle_count for m in outlet], dtype=np.int64),
-        "feed_w_cryst": sorted({(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m.w_cryst) for m in feed}),
-    }
 
 
 def _assert_identical(graph: dict, run, where: str) -> None:
@@ -86,7 +64,7 @@ def test_inprocess_loop_is_bit_identical_to_the_ros_graph(tmp_path, ros_domain, 
     res = run_closed_loop(args)
     scenario = res["scenario"]
     assert scenario.control_steps == STEPS and res["exit_codes"]["plant"] == 0
-    graph = _graph_series(res["bag"])
+    graph = closed_loop_series(res["bag"])
 
     run = run_inprocess(scenario, model)
     # the run covers what the graph did: warm-up + 20 answered steps, the feed step inside it

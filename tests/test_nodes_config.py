@@ -126,35 +126,33 @@ def test_feed_schedule_from_the_command_line(ros_available, ros_domain, times, w
         _close(ctx, node)
 
 
-@pytest.mark.ros
-def test_malformed_model_params_file_is_one_line_and_exit_code_2(ros_available, ros_domain, tmp_path):
+def plant_refusal(ros_domain, tmp_path, **params) -> str:
+    """The plant started with ``params`` exits 2 with one line and no traceback; that line."""
     from sfc_ros.launcher import Graph
 
-    bad = tmp_path / "model.yaml"
-    bad.write_text("[[[\n")
     with Graph(ros_domain, str(tmp_path / "logs")) as graph:
-        node = graph.start("plant", "sfc_plant", "plant_node", params={"model_params_file": str(bad)})
+        node = graph.start("plant", "sfc_plant", "plant_node", params=params)
         rc = node.wait(timeout=60)
         text = node.output()
     assert rc == 2, text
     lines = text.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in text, text
-    assert lines[0].startswith(f"sfc_plant: configuration error: model parameters {bad}: malformed YAML at line")
+    return lines[0]
+
+
+@pytest.mark.ros
+def test_malformed_model_params_file_is_one_line_and_exit_code_2(ros_available, ros_domain, tmp_path):
+    bad = tmp_path / "model.yaml"
+    bad.write_text("[[[\n")
+    line = plant_refusal(ros_domain, tmp_path, model_params_file=str(bad))
+    assert line.startswith(f"sfc_plant: configuration error: model parameters {bad}: malformed YAML at line")
 
 
 @pytest.mark.ros
 def test_pickle_initial_state_is_one_line_and_exit_code_2(ros_available, ros_domain, tmp_path):
     import pickle
 
-    from sfc_ros.launcher import Graph
-
     old = tmp_path / "steady.pkl"
     old.write_bytes(pickle.dumps({"format": "sfc-sim-state", "version": 1}))
-    with Graph(ros_domain, str(tmp_path / "logs")) as graph:
-        node = graph.start("plant", "sfc_plant", "plant_node", params={"initial_state": str(old)})
-        rc = node.wait(timeout=60)
-        text = node.output()
-    assert rc == 2, text
-    lines = text.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in text, text
-    assert lines[0].startswith(f"sfc_plant: configuration error: {old}: a pickle simulator state"), text
+    line = plant_refusal(ros_domain, tmp_path, initial_state=str(old))
+    assert line.startswith(f"sfc_plant: configuration error: {old}: a pickle simulator state"), line

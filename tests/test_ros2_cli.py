@@ -24,6 +24,7 @@ import pytest
 import yaml
 from conftest import INSTALL, ROOT
 from support.nodes import scenario_file
+from support.series import closed_loop_series
 
 from sfc_contract import topics
 from sfc_ros.launcher import allocate_domain, release_domain, ros_env
@@ -129,26 +130,6 @@ def _assert_clean_end(launch: Launch, rc: int, nodes=GRAPH) -> None:
     assert set(codes.values()) == {0}, (codes, out[-4000:])
 
 
-def _series(bag) -> dict:
-    """The applied setpoints and the outlet series of a bag (sfc_bags.reader)."""
-    from sfc_bags.reader import open_bag
-
-    reader = open_bag(bag)
-    applied = [m for _, m in reader.decoded([topics.APPLIED_SETPOINT])]
-    outlet = [m for _, m in reader.decoded([topics.OUTLET])]
-    return {
-        "applied_step": np.array([m.step for m in applied], dtype=np.int64),
-        "applied_q_m3s": np.array([(m.q_pm_m3s, m.q_air_m3s, m.q_tm_m3s) for m in applied], dtype=float),
-        "applied_source": [m.source for m in applied],
-        "applied_held": [bool(m.held) for m in applied],
-        "outlet_step": np.array([m.step for m in outlet], dtype=np.int64),
-        "outlet_stamp_ns": np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in outlet]),
-        "outlet_y": np.array([(m.t_pm_k, m.t_tm_k, m.c_pm_kgkg, m.d10_m, m.d50_m, m.d90_m) for m in outlet],
-                             dtype=float),
-        "particle_count": np.array([m.particle_count for m in outlet], dtype=np.int64),
-    }
-
-
 # --- ros2 launch: the closed loop to its end, bit for bit as sfc run ---------------------------
 
 @pytest.mark.parametrize("steps", [pytest.param(STEPS, id="10_steps"),
@@ -175,7 +156,7 @@ def test_ros2_launch_runs_the_closed_loop_bit_for_bit_as_sfc_run(ros2_cli, ros_d
                        stdin=subprocess.DEVNULL)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-3000:]
 
-    got, want = _series(tmp_path / "launch_bag"), _series(tmp_path / "run_bag")
+    got, want = closed_loop_series(tmp_path / "launch_bag"), closed_loop_series(tmp_path / "run_bag")
     from sfc_contract.scenario import load_scenario
 
     sc = load_scenario(scenario).with_overrides(control_steps=steps)

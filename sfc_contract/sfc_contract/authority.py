@@ -162,6 +162,19 @@ class Signed:
     auth_tag: bytes
 
 
+def signer_start(key: bytes, signer_id: str, first_sequence: Optional[int],
+                 what: str = "signer id") -> Tuple[bytes, int]:
+    """What every signer starts from (this module's :class:`Signer` and the loop's
+    ``loop_auth.LoopSigner``): its key, checked (ValueError under MIN_KEY_BYTES bytes; ``what``
+    names the id in the error for an id of none or over MAX_ID_CHARS characters), and the sequence
+    number before its first (``first_sequence`` - 1; by default the wall clock in nanoseconds)."""
+    if len(key) < MIN_KEY_BYTES:
+        raise ValueError(f"a key needs at least {MIN_KEY_BYTES} bytes, got {len(key)}")
+    if not signer_id or len(signer_id) > MAX_ID_CHARS:
+        raise ValueError(f"{what} {signer_id[:MAX_ID_CHARS]!r}: 1 to {MAX_ID_CHARS} characters")
+    return bytes(key), int(time.time_ns() if first_sequence is None else first_sequence) - 1
+
+
 class Signer:
     """Signs a controller's setpoints: its id, its key, and a sequence number that only increases.
 
@@ -171,13 +184,8 @@ class Signer:
     """
 
     def __init__(self, key: bytes, controller_id: str, first_sequence: Optional[int] = None):
-        if len(key) < MIN_KEY_BYTES:
-            raise ValueError(f"a key needs at least {MIN_KEY_BYTES} bytes, got {len(key)}")
-        if not controller_id or len(controller_id) > MAX_ID_CHARS:
-            raise ValueError(f"controller id {controller_id[:MAX_ID_CHARS]!r}: 1 to {MAX_ID_CHARS} characters")
-        self._key = bytes(key)
+        self._key, self.sequence = signer_start(key, controller_id, first_sequence, "controller id")
         self.controller_id = controller_id
-        self.sequence = int(time.time_ns() if first_sequence is None else first_sequence) - 1
 
     @classmethod
     def from_key_file(cls, path: str, controller_id: str, warn=None) -> "Signer":

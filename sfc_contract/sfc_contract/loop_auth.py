@@ -41,7 +41,15 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
 
-from sfc_contract.authority import MAX_ID_CHARS, MAX_KEY_FILE_BYTES, MIN_KEY_BYTES, TAG_BYTES, KeyFileError, new_key
+from sfc_contract.authority import (
+    MAX_ID_CHARS,
+    MAX_KEY_FILE_BYTES,
+    MIN_KEY_BYTES,
+    TAG_BYTES,
+    KeyFileError,
+    new_key,
+    signer_start,
+)
 from sfc_contract.narx import OUTPUT_NAMES
 
 #: message types signed by their producers, with the producing node's default signer id
@@ -266,13 +274,8 @@ class LoopSigner:
     every type it signs; consumers track it per type)."""
 
     def __init__(self, key: bytes, signer_id: str, first_sequence: Optional[int] = None):
-        if len(key) < MIN_KEY_BYTES:
-            raise ValueError(f"a key needs at least {MIN_KEY_BYTES} bytes, got {len(key)}")
-        if not signer_id or len(signer_id) > MAX_ID_CHARS:
-            raise ValueError(f"signer id {signer_id[:MAX_ID_CHARS]!r}: 1 to {MAX_ID_CHARS} characters")
-        self._key = bytes(key)
+        self._key, self.sequence = signer_start(key, signer_id, first_sequence, "signer id")
         self.signer_id = signer_id
-        self.sequence = int(time.time_ns() if first_sequence is None else first_sequence) - 1
 
     @classmethod
     def from_keyring(cls, ring: Mapping[str, bytes], signer_id: str, path: str = "") -> "LoopSigner":

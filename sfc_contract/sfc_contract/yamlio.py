@@ -47,19 +47,32 @@ _StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _c
 _StrictLoader.add_constructor("tag:yaml.org,2002:python/tuple", _construct_tuple_as_list)
 
 
-def load_yaml(path: str | Path, *, what: str = "YAML file") -> Any:
-    """The parsed document of ``path``. Raises ValueError (missing, unreadable, malformed,
-    duplicate key, empty) with the path and, where known, the line."""
-    path = Path(path)
+def _read_text(path: Path, what: str) -> str:
+    """The text of ``path``; ValueError naming ``what`` and the path if it is missing, a directory
+    or unreadable."""
     try:
-        text = path.read_text()
+        return path.read_text()
     except FileNotFoundError:
         raise ValueError(f"{what} {path}: no such file") from None
     except IsADirectoryError:
         raise ValueError(f"{what} {path}: is a directory") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ValueError(f"{what} {path}: cannot read ({exc})") from None
-    return loads_yaml(text, where=f"{what} {path}")
+
+
+def _malformed(where: str, exc: yaml.YAMLError) -> ValueError:
+    """The one-line error of a YAML syntax error: where, and the line and column if known."""
+    mark = getattr(exc, "problem_mark", None)
+    at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+    return ValueError(f"{where}: malformed YAML{at}: {problem}")
+
+
+def load_yaml(path: str | Path, *, what: str = "YAML file") -> Any:
+    """The parsed document of ``path``. Raises ValueError (missing, unreadable, malformed,
+    duplicate key, empty) with the path and, where known, the line."""
+    path = Path(path)
+    return loads_yaml(_read_text(path, what), where=f"{what} {path}")
 
 
 def loads_yaml(text: str, *, where: str = "YAML text") -> Any:
@@ -68,10 +81,7 @@ def loads_yaml(text: str, *, where: str = "YAML text") -> Any:
     try:
         doc = yaml.load(text, Loader=_StrictLoader)
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ValueError(f"{where}: malformed YAML{at}: {problem}") from None
+        raise _malformed(where, exc) from None
     if doc is None:
         raise ValueError(f"{where}: empty document")
     return doc
@@ -148,15 +158,7 @@ def load_parameter_file(path: str | Path, *, what: str = "parameter file") -> di
     unreadable, malformed, an alias, a duplicate key, empty, not a mapping) with the path and,
     where known, the line."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ValueError(f"{what} {path}: no such file") from None
-    except IsADirectoryError:
-        raise ValueError(f"{what} {path}: is a directory") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{what} {path}: cannot read ({exc})") from None
-    return loads_parameter_file(text, where=f"{what} {path}")
+    return loads_parameter_file(_read_text(path, what), where=f"{what} {path}")
 
 
 def loads_parameter_file(text: str, *, where: str = "parameter file") -> dict:
@@ -177,10 +179,7 @@ def loads_parameter_file(text: str, *, where: str = "parameter file") -> dict:
             _merge(out, _parameter_value(loader, node, where))
             documents += 1
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ValueError(f"{where}: malformed YAML{at}: {problem}") from None
+        raise _malformed(where, exc) from None
     finally:
         loader.dispose()
     if not documents:

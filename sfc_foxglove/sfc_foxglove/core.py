@@ -9,18 +9,19 @@
   providing nodes) in a canonical, comparable form;
 * :func:`native_parameter` / :class:`ParameterStore` -- ROS parameter values as plain Python values
   with the Foxglove type hint, kept per node and read from any thread;
-* :func:`clock_ns` -- the time of a serialized ``rosgraph_msgs/msg/Clock``.
+* :func:`clock_ns` -- the time of a serialized ``rosgraph_msgs/msg/Clock`` (the recorder's,
+  :func:`sfc_bags.simtime.clock_ns`, so the bridge stamps as the bags do).
 """
 from __future__ import annotations
 
 import base64
 import re
-import struct
 import threading
 from dataclasses import dataclass, field
 from typing import Iterable, Mapping, Optional, Sequence
 
 from sfc_bags import msgdefs
+from sfc_bags.simtime import clock_ns as clock_ns
 
 CLOCK_TOPIC = "/clock"
 SCHEMA_ENCODING = "ros2msg"
@@ -261,19 +262,6 @@ class ParameterStore:
 # ---------------------------------------------------------------------------------------------
 # time
 # ---------------------------------------------------------------------------------------------
-_CLOCK_LE = struct.Struct("<iI")
-_CLOCK_BE = struct.Struct(">iI")
-
-
-def clock_ns(cdr: bytes) -> int:
-    """Nanoseconds of a CDR-serialized rosgraph_msgs/msg/Clock (4-byte encapsulation header, then
-    int32 sec, uint32 nanosec); ValueError on a short or non-CDR buffer."""
-    if len(cdr) < 12 or cdr[0] != 0 or cdr[1] not in (0, 1):
-        raise ValueError(f"not a serialized rosgraph_msgs/msg/Clock ({len(cdr)} bytes)")
-    sec, nsec = (_CLOCK_LE if cdr[1] == 1 else _CLOCK_BE).unpack_from(cdr, 4)
-    return sec * 1_000_000_000 + nsec
-
-
 def ws_url(address: str, port: int) -> str:
     """ws:// URL of a listening address (IPv6 literals in brackets)."""
     host = f"[{address}]" if ":" in address and not address.startswith("[") else address
