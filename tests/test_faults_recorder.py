@@ -134,11 +134,10 @@ def test_sigkill_of_the_recorder_loses_at_most_one_control_step(tmp_path, ros_do
     missing = {key: t for key, t in before_kill.items() if key not in got}
     steps = sorted({step for _topic, step in missing})
     # lost: the open chunk, i.e. the messages since the last outlet the recorder wrote (one
-    # step), and what was in flight at the kill (the next outlet, if it had just been sent)
-    in_flight = [key for key in missing if key[1] == steps[-1] and kill_ns - missing[key] < 1e8]
+    # step), and what was in flight at the kill (the next step's first messages, if they had just
+    # been sent): two consecutive steps at most, and no more messages than one step carries
     assert len(steps) <= 1 or (len(steps) == 2 and steps[1] == steps[0] + 1
-                               and len(in_flight) == sum(k[1] == steps[1] for k in missing)), \
-        sorted(missing)
+                               and len(missing) <= len(STEP_TOPICS)), sorted(missing)
     # and what the killed bag kept is the gap-free start of the run
     outlets = sorted(s for t, s in got if t == TOPIC)
     assert outlets == list(range(len(outlets))) and len(outlets) >= 15

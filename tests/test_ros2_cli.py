@@ -121,9 +121,15 @@ class Launch:
         return codes
 
 
-def _assert_clean_end(launch: Launch, rc: int, nodes=GRAPH) -> None:
+def _assert_clean_end(launch: Launch, rc: int, nodes=GRAPH, interrupted: bool = False) -> None:
     out = launch.output()
-    assert rc == 0, f"ros2 launch exit code {rc}:\n{out[-4000:]}"
+    if interrupted and rc == -signal.SIGINT:
+        # the second Ctrl-C came after launch had shut every process down and left its run loop
+        # (its SIGINT handler is gone then, and Python dies of the signal): launch's own end, not
+        # the graph's -- so only after every node had finished cleanly
+        assert "user interrupted with ctrl-c" in out and "process has died" not in out, out[-4000:]
+    else:
+        assert rc == 0, f"ros2 launch exit code {rc}:\n{out[-4000:]}"
     assert "Traceback" not in out, out[-6000:]
     codes = launch.node_exit_codes()      # the nodes, and the launch file's subscriber wait
     assert {exe: codes.get(exe) for exe in nodes} == {exe: 0 for exe in nodes}, (codes, out[-4000:])
@@ -596,7 +602,7 @@ def test_ctrl_c_of_ros2_launch(live):
 
     assert live.launch.alive(), live.launch.output()[-3000:]
     live.launch.interrupt(times=2)
-    _assert_clean_end(live.launch, live.launch.wait(budget_s=120))
+    _assert_clean_end(live.launch, live.launch.wait(budget_s=120), interrupted=True)
     assert (live.bag / "metadata.yaml").is_file()
     reader = open_bag(live.bag)
     assert not reader.truncated, reader.problem
