@@ -32,7 +32,7 @@ from typing import Any, Dict, List, Mapping, Optional
 import numpy as np
 
 from sfc_contract import topics
-from sfc_contract.config import check_value, from_parameters, param_specs
+from sfc_contract.config import from_parameters, node_value, param_specs
 from sfc_contract.graph import closed_loop_graph
 from sfc_contract.narx import INPUT_NAMES, OUTPUT_NAMES
 from sfc_contract.scenario import Scenario
@@ -69,21 +69,7 @@ def node_config(cls, values: Mapping[str, Any], **extra):
     """``cls`` from parameter values as ``sfc_ros.params.declare_config`` builds it: every
     parameter at its default unless given, arrays that are not set read as empty, float arrays as
     floats, each value checked (ValueError names it), then ``from_parameters``."""
-    out = {}
-    for spec in param_specs(cls):
-        value = values.get(spec.name, spec.default)
-        if spec.kind.endswith("[]") and value is None:
-            value = []
-        if isinstance(value, tuple):
-            value = list(value)
-        if spec.kind == "float[]":
-            value = [float(v) for v in value]
-        if spec.kind == "str[]" and value == [""]:
-            value = []
-        reason = check_value(spec, value)
-        if reason:
-            raise ValueError(f"parameter {reason}")
-        out[spec.name] = value
+    out = {spec.name: node_value(spec, values.get(spec.name, spec.default)) for spec in param_specs(cls)}
     return from_parameters(cls, out, **extra)
 
 

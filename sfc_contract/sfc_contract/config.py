@@ -141,6 +141,25 @@ def check_value(spec: ParamSpec, value: Any) -> Optional[str]:
     return None
 
 
+def node_value(spec: ParamSpec, value: Any) -> Any:
+    """A parameter's value as the node reads it (``sfc_ros.params.declare_config``, and the
+    in-process runner from the same files): an array that is not set (an empty YAML list loads as
+    not set) is empty, a tuple a list, a float array all floats, the ``[""]`` that stands in rclpy for
+    an empty string array empty. ValueError ``parameter <reason>`` if it does not fit."""
+    if spec.kind.endswith("[]") and value is None:
+        value = []
+    if isinstance(value, tuple):
+        value = list(value)
+    if spec.kind == "float[]":
+        value = [float(v) for v in value]
+    if spec.kind == "str[]" and value == [""]:
+        value = []
+    reason = check_value(spec, value)
+    if reason:
+        raise ValueError(f"parameter {reason}")
+    return value
+
+
 def check_mapping(cls, values: Mapping[str, Any], where: str = "") -> list:
     """Every problem of a parameter mapping (e.g. a YAML file's ros__parameters) against ``cls``:
     unknown names and values that do not fit. ``use_sim_time`` is every node's own."""

@@ -79,6 +79,11 @@ STARTUP_TICK_S = 0.02
 EXIT_CONTROLLER_LOST = 4
 
 
+def _of_authority(name: str) -> property:
+    """A read-only attribute of the loop that is its :class:`CommandAuthority`'s ``name``."""
+    return property(lambda self: getattr(self.authority, name), doc=f"``authority.{name}``")
+
+
 # ------------------------------------------------------------------------------------------ loop
 class PlantLoop:
     """The plant's stepping logic around a :class:`PlantRunner` (see the module docstring).
@@ -122,37 +127,17 @@ class PlantLoop:
         self.last_clock_s = -math.inf
         self.last_feed: Optional[Feed] = None
 
-    # ------------------------------------------------- the authority's state, as the node reads it
-    @property
-    def verifier(self) -> Optional[au.Verifier]:
-        return self.authority.verifier
-
-    @property
-    def command_mode(self) -> str:
-        return self.authority.command_mode
-
-    @property
-    def operator_id(self) -> str:
-        return self.authority.operator_id
+    # the authority's state, as the node and the tests read it
+    verifier = _of_authority("verifier")
+    command_mode = _of_authority("command_mode")
+    operator_id = _of_authority("operator_id")
+    refused = _of_authority("refused")
+    accepted = _of_authority("accepted")
+    refusals = _of_authority("refusals")
+    last_refusal = _of_authority("last_refusal")
 
     def commanding_id(self) -> str:
         return self.authority.commanding_id()
-
-    @property
-    def refused(self) -> int:
-        return self.authority.refused
-
-    @property
-    def accepted(self) -> int:
-        return self.authority.accepted
-
-    @property
-    def refusals(self):
-        return self.authority.refusals
-
-    @property
-    def last_refusal(self) -> str:
-        return self.authority.last_refusal
 
     # ------------------------------------------------------------------------------ plumbing
     def _emit(self, out: list, action) -> None:

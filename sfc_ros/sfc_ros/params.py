@@ -91,7 +91,7 @@ def declare_config(node, cls, **extra):
     Raises ValueError naming the parameter when a value does not fit (type, range, choices).
     ``extra`` fields are passed to ``cls`` as they are (e.g. values not given as parameters).
     """
-    from sfc_contract.config import check_value, from_parameters, param_specs
+    from sfc_contract.config import from_parameters, node_value, param_specs
 
     values = {}
     for spec in param_specs(cls):
@@ -99,17 +99,7 @@ def declare_config(node, cls, **extra):
         if spec.kind == "str[]" and default == []:
             default = [""]       # rclpy cannot infer the type of an empty list
         node.declare_parameter(spec.name, default, descriptor_for(spec))
-        value = node.get_parameter(spec.name).value
-        if spec.kind.endswith("[]") and value is None:
-            value = []           # an empty YAML list ([]) in a parameter file loads as not set
-        if spec.kind == "float[]":
-            value = [float(v) for v in value]
-        if spec.kind == "str[]" and value == [""]:
-            value = []
-        reason = check_value(spec, value)
-        if reason:
-            raise ValueError(f"parameter {reason}")
-        values[spec.name] = value
+        values[spec.name] = node_value(spec, node.get_parameter(spec.name).value)
     return from_parameters(cls, values, **extra)
 
 
