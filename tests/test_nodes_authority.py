@@ -13,6 +13,7 @@ import pytest
 from support.nodes import stop_clean
 
 from sfc_contract.paths import bringup_file
+from sfc_plant.command_authority import MAX_MESSAGE_CHARS
 from sfc_ros.launcher import Graph
 
 pytestmark = pytest.mark.ros
@@ -203,9 +204,7 @@ def test_invalid_flood_nan_and_100kB_strings_loses_no_authorized_answer(ros_avai
                             "--controller-id", "sfc_responder", "--string-chars", "100000")
         time.sleep(1.0)
         plant = start_plant(graph, steady_file, key_file, "sfc_responder", n)
-        t0 = time.monotonic()
         text = finish(graph, plant, rec, timeout=60)
-        wall = time.monotonic() - t0
         rep = rogue_report(rogue)
     assert rep["by_kind"].get("huge", 0) > 1000 and rep["by_kind"].get("nan", 0) > 1000, rep
     applied = applied_of(bag)
@@ -220,8 +219,11 @@ def test_invalid_flood_nan_and_100kB_strings_loses_no_authorized_answer(ros_avai
     for _, msg, kv in reports:
         assert "xxxxxxxxxx" not in msg and all("xxxxxxxxxx" not in v for v in kv.values())
     assert "xxxxxxxxxx" not in text
-    # one summary line a second at most, whatever the flood: bounded log
-    assert len(text) < 2000 * (wall + 10), len(text)
+    # a bounded log whatever the flood: a refusal summary only with an authority report (one a
+    # period), none per refusal, each line bounded
+    summaries = text.count("setpoints in the last")
+    assert 0 < summaries <= len(reports), (summaries, len(reports))
+    assert max(map(len, text.splitlines())) <= MAX_MESSAGE_CHARS + 200
 
 
 def test_manual_mode_is_switched_by_a_signed_operator_request_and_only_the_operator_commands(
