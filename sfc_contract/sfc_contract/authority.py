@@ -54,6 +54,38 @@ class KeyFileError(ValueError):
 
 
 # ------------------------------------------------------------------------------------ key files
+def read_owner_only(path: str, what: str, missing_hint: str, limit: int, too_large: str,
+                    warn: Optional[Callable[[str], None]] = None) -> bytes:
+    """The bytes of ``path``, a file that only its owner may read or write (a key file, a key ring).
+    Raises :class:`KeyFileError`, ``what`` and the path first, when no path is given, the file is
+    missing (``missing_hint`` added), not a regular file, open to group or others (mode & 0o077),
+    over ``limit`` bytes ("too large for ``too_large``") or unreadable; ``warn(text)``, if given, is
+    called for a file owned by another user than this process's."""
+    if not path:
+        raise KeyFileError(f"{what}: no path given")
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise KeyFileError(f"{what} {path}: does not exist ({missing_hint})") from None
+    except OSError as exc:
+        raise KeyFileError(f"{what} {path}: cannot stat it ({exc.strerror})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise KeyFileError(f"{what} {path}: not a regular file")
+    mode = stat.S_IMODE(st.st_mode)
+    if mode & 0o077:
+        raise KeyFileError(f"{what} {path}: mode {mode:04o} lets others than its owner read or write it; "
+                           f"chmod 600 {path}")
+    if hasattr(os, "geteuid") and st.st_uid != os.geteuid() and warn is not None:
+        warn(f"{what} {path} is owned by uid {st.st_uid}, not by this process (uid {os.geteuid()})")
+    if st.st_size > limit:
+        raise KeyFileError(f"{what} {path}: {st.st_size} bytes, too large for {too_large}")
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(limit + 1)
+    except OSError as exc:
+        raise KeyFileError(f"{what} {path}: cannot read it ({exc.strerror})") from None
+
+
 def load_key(path: str, warn: Optional[Callable[[str], None]] = None) -> bytes:
     """The key in ``path`` (hex text, >= :data:`MIN_KEY_BYTES` bytes). Raises :class:`KeyFileError`
     when the file is missing, not a regular file, readable or writable by others than its owner
@@ -61,30 +93,8 @@ def load_key(path: str, warn: Optional[Callable[[str], None]] = None) -> bytes:
     process holds), too large, not hex or too short. ``warn(text)`` is called for a key file owned
     by another user than this process's."""
     path = os.fspath(path)
-    if not path:
-        raise KeyFileError("authority key file: no path given")
-    try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        raise KeyFileError(f"authority key file {path}: does not exist (create one: docs/authority.md)") from None
-    except OSError as exc:
-        raise KeyFileError(f"authority key file {path}: cannot stat it ({exc.strerror})") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise KeyFileError(f"authority key file {path}: not a regular file")
-    mode = stat.S_IMODE(st.st_mode)
-    if mode & 0o077:
-        raise KeyFileError(f"authority key file {path}: mode {mode:04o} lets others than its owner read or "
-                           f"write it; chmod 600 {path}")
-    if hasattr(os, "geteuid") and st.st_uid != os.geteuid() and warn is not None:
-        warn(f"authority key file {path} is owned by uid {st.st_uid}, not by this process (uid {os.geteuid()})")
-    if st.st_size > MAX_KEY_FILE_BYTES:
-        raise KeyFileError(f"authority key file {path}: {st.st_size} bytes, too large for a key file "
-                           f"(a line of hex digits, at most {MAX_KEY_FILE_BYTES} bytes)")
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read(MAX_KEY_FILE_BYTES + 1)
-    except OSError as exc:
-        raise KeyFileError(f"authority key file {path}: cannot read it ({exc.strerror})") from None
+    raw = read_owner_only(path, "authority key file", "create one: docs/authority.md", MAX_KEY_FILE_BYTES,
+                          f"a key file (a line of hex digits, at most {MAX_KEY_FILE_BYTES} bytes)", warn)
     text = b"".join(raw.split())
     try:
         key = bytes.fromhex(text.decode("ascii"))

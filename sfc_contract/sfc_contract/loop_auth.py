@@ -33,7 +33,6 @@ import array
 import hashlib
 import hmac
 import os
-import stat
 import struct
 import sys
 import time
@@ -48,6 +47,7 @@ from sfc_contract.authority import (
     TAG_BYTES,
     KeyFileError,
     new_key,
+    read_owner_only,
     signer_start,
 )
 from sfc_contract.narx import OUTPUT_NAMES
@@ -190,29 +190,9 @@ def load_keyring(path: str) -> Dict[str, bytes]:
     """The key ring in ``path``; KeyFileError naming the file when it is missing, not a regular file,
     accessible to group or others (chmod 600), too large or malformed."""
     path = os.fspath(path)
-    if not path:
-        raise KeyFileError("key ring: no path given")
-    try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        raise KeyFileError(f"key ring {path}: does not exist (sfc run provisions one per node: "
-                           "docs/authority.md)") from None
-    except OSError as exc:
-        raise KeyFileError(f"key ring {path}: cannot stat it ({exc.strerror})") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise KeyFileError(f"key ring {path}: not a regular file")
-    mode = stat.S_IMODE(st.st_mode)
-    if mode & 0o077:
-        raise KeyFileError(f"key ring {path}: mode {mode:04o} lets others than its owner read or write it; "
-                           f"chmod 600 {path}")
     limit = 16 * MAX_KEY_FILE_BYTES
-    if st.st_size > limit:
-        raise KeyFileError(f"key ring {path}: {st.st_size} bytes, too large for a key ring (at most {limit})")
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read(limit + 1)
-    except OSError as exc:
-        raise KeyFileError(f"key ring {path}: cannot read it ({exc.strerror})") from None
+    raw = read_owner_only(path, "key ring", "sfc run provisions one per node: docs/authority.md", limit,
+                          f"a key ring (at most {limit})")
     try:
         text = raw.decode("ascii")
     except UnicodeDecodeError:
