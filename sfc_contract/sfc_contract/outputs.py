@@ -104,6 +104,20 @@ def _publish_file(tmp: Path, p: Path, force: bool) -> None:
 
 
 @contextmanager
+def _removed_on_failure(tmp: Path, p: Path) -> Iterator[None]:
+    """``tmp`` (the staged file or directory of ``p``) removed on any failure or interruption; an
+    OSError becomes ``p``'s OutputError (:func:`describe`)."""
+    try:
+        yield
+    except OSError as exc:
+        _remove(tmp)
+        raise describe(exc, tmp, p) from None
+    except BaseException:
+        _remove(tmp)
+        raise
+
+
+@contextmanager
 def atomic_file(path, force: bool = False, suffix: str = "") -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success rename it to ``path`` (an existing one
     is replaced only with ``force``), on any failure or interruption remove it. ``suffix`` ends
@@ -111,15 +125,9 @@ def atomic_file(path, force: bool = False, suffix: str = "") -> Iterator[Path]:
     p = check_new_file(path, force)
     _make_parent(p)
     tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp{suffix}")
-    try:
+    with _removed_on_failure(tmp, p):
         yield tmp
         _publish_file(tmp, p, force)
-    except OSError as exc:
-        _remove(tmp)
-        raise describe(exc, tmp, p) from None
-    except BaseException:
-        _remove(tmp)
-        raise
 
 
 def check_new_directory(path, force: bool = False,
@@ -153,7 +161,7 @@ def staged_directory(path, force: bool = False,
         tmp = Path(tempfile.mkdtemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.absolute().parent))
     except OSError as exc:
         raise OutputError(p, f"cannot write ({_problem(exc)})", exc.errno) from None
-    try:
+    with _removed_on_failure(tmp, p):
         yield tmp
         if p.exists():
             old = p.with_name(f".{p.name}.{os.getpid()}.old")
@@ -162,12 +170,6 @@ def staged_directory(path, force: bool = False,
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.rename(tmp, p)
-    except OSError as exc:
-        _remove(tmp)
-        raise describe(exc, tmp, p) from None
-    except BaseException:
-        _remove(tmp)
-        raise
 
 
 def _remove(tmp: Path) -> None:
