@@ -28,16 +28,14 @@ import numpy as np
 
 from sfc_contract import topics
 from sfc_contract.scenario import Scenario
+from sfc_contract.topics import APPLIED_SETPOINT as APPLIED
+from sfc_contract.topics import FEED, OUTLET, SETPOINT
+from sfc_contract.topics import MPC_DIAGNOSTICS as DIAG
+from sfc_contract.topics import NARX_STATE as NARX
 from sfc_contract.units import M3S_PER_ML_MIN
 
 from .reader import BagError, BagReader, open_bag
 
-OUTLET = topics.OUTLET
-FEED = topics.FEED
-SETPOINT = topics.SETPOINT
-APPLIED = topics.APPLIED_SETPOINT
-DIAG = topics.MPC_DIAGNOSTICS
-NARX = topics.NARX_STATE
 #: the d90 limit drawn when the bag's MPC diagnostics do not give one (the scenarios' default)
 D90_LIMIT_DEFAULT_M = Scenario.d90_max_m
 

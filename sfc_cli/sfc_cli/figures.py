@@ -20,16 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from sfc_contract import topics
 from sfc_contract.narx import SAMPLE_TIME_S
+from sfc_contract.topics import APPLIED_SETPOINT as APPLIED
+from sfc_contract.topics import FEED, OUTLET, SETPOINT
+from sfc_contract.topics import MPC_DIAGNOSTICS as DIAG
+from sfc_contract.topics import NARX_STATE as NARX
 from sfc_contract.units import M3S_PER_ML_MIN
 
-DIAG = topics.MPC_DIAGNOSTICS
-OUTLET = topics.OUTLET
-APPLIED = topics.APPLIED_SETPOINT
-SETPOINT = topics.SETPOINT
-FEED = topics.FEED
-NARX = topics.NARX_STATE
 #: the topics the figures are drawn from
 FIGURE_TOPICS = (DIAG, OUTLET, APPLIED, SETPOINT, FEED, NARX)
 CASE_STUDY_PNG = "case_study.png"

@@ -27,14 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from sfc_contract import topics
+from sfc_contract.topics import APPLIED_SETPOINT as APPLIED
+from sfc_contract.topics import FEED, OUTLET, SETPOINT
+from sfc_contract.topics import MPC_DIAGNOSTICS as DIAG
+from sfc_contract.topics import NARX_STATE as NARX
 
-DIAG = topics.MPC_DIAGNOSTICS
-OUTLET = topics.OUTLET
-NARX = topics.NARX_STATE
-FEED = topics.FEED
-APPLIED = topics.APPLIED_SETPOINT
-SETPOINT = topics.SETPOINT
 TRACKING_TOPICS = (DIAG, OUTLET, NARX, FEED, APPLIED, SETPOINT)
 LABELS = {"open_loop": "open loop (solved once, applied blindly)", "closed_loop": "closed loop (MPC every step)"}
 

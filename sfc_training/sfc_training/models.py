@@ -177,6 +177,18 @@ def _base_training_info(kind, seed, cfg, t_start):
             "wall_s": time.perf_counter() - t_start}
 
 
+def _start(splits, cfg, names=("train", "val")):
+    """What every training starts from: torch with ``cfg.threads`` intra-op threads (the default
+    configuration if None), the start time, the scalers of the training split and the splits
+    ``names`` as scaled tensors."""
+    torch = _torch()
+    cfg = cfg or TrainConfig()
+    torch.set_num_threads(cfg.threads)
+    t0 = time.perf_counter()
+    xs, ys = _prepare(splits)
+    return torch, cfg, t0, xs, ys, _tensors(torch, splits, xs, ys, names)
+
+
 def _tensors(torch, splits, xs, ys, names=("train", "val")):
     out = {}
     for n in names:
@@ -188,12 +200,7 @@ def _tensors(torch, splits, xs, ys, names=("train", "val")):
 def train_nn(splits: Dict[str, Split], seed: int = 0, cfg: Optional[TrainConfig] = None,
              modules_out: Optional[dict] = None) -> SurrogateArtifact:
     """NN (MSE).  ``modules_out`` (a dict) receives the trained torch modules (parity tests)."""
-    torch = _torch()
-    cfg = cfg or TrainConfig()
-    torch.set_num_threads(cfg.threads)
-    t0 = time.perf_counter()
-    xs, ys = _prepare(splits)
-    T = _tensors(torch, splits, xs, ys)
+    torch, cfg, t0, xs, ys, T = _start(splits, cfg)
     net, log = _train_regressor(torch, *T["train"], *T["val"], cfg.hidden, "mse", None, cfg,
                                 seed, "nn")
     if modules_out is not None:
@@ -219,12 +226,7 @@ def conformal_offset(lo_s: np.ndarray, hi_s: np.ndarray, y_s: np.ndarray, alpha:
 
 def train_cqr(splits: Dict[str, Split], seed: int = 0, cfg: Optional[TrainConfig] = None,
               alpha: float = ALPHA, modules_out: Optional[dict] = None) -> SurrogateArtifact:
-    torch = _torch()
-    cfg = cfg or TrainConfig()
-    torch.set_num_threads(cfg.threads)
-    t0 = time.perf_counter()
-    xs, ys = _prepare(splits)
-    T = _tensors(torch, splits, xs, ys, ("train", "val", "cal"))
+    torch, cfg, t0, xs, ys, T = _start(splits, cfg, ("train", "val", "cal"))
     logs = {}
     c_med = replace(cfg, time_budget_s=cfg.time_budget_s * 0.5)
     c_q = replace(cfg, time_budget_s=cfg.time_budget_s * 0.25)
@@ -324,12 +326,7 @@ class BLLModule:
 
 def train_bll(splits: Dict[str, Split], seed: int = 0, cfg: Optional[TrainConfig] = None,
               m: float = BLL_M, modules_out: Optional[dict] = None) -> SurrogateArtifact:
-    torch = _torch()
-    cfg = cfg or TrainConfig()
-    torch.set_num_threads(cfg.threads)
-    t0 = time.perf_counter()
-    xs, ys = _prepare(splits)
-    T = _tensors(torch, splits, xs, ys)
+    torch, cfg, t0, xs, ys, T = _start(splits, cfg)
     Xtr, Ytr = T["train"]
     Xv, Yv = T["val"]
     mod = BLLModule(torch, cfg.hidden, seed)
