@@ -251,3 +251,66 @@ def test_the_raw_reader_gives_the_fields_rclpy_gives_and_the_same_verdict(ros_av
                                     step=g["step"], stamp_ns=g["stamp_ns"]) is not None
     assert loop_wire.parse(la.OUTLET, b"\x00\x07\x00\x00" + bytes(60)) is None       # not plain CDR
     assert loop_wire.parse(la.OUTLET, serialize_message(om)[:30]) is None            # truncated
+
+
+@pytest.mark.ros
+def test_canonical_bytes_read_from_the_wire_equal_those_of_the_decoded_message(ros_available, keys):
+    """sfc_ros.loop_wire.canonical (what a consumer hashes for a raw sample: strings kept as bytes,
+    doubles swapped as a block) gives exactly loop_auth.canonical_bytes of the deserialized message
+    and its signer fields, for random messages of every verified type (strings of any length incl.
+    non-ASCII, NaN, empty arrays), and where its sequence and tag are; anything not plain CDR or
+    truncated gives None (deserialized instead)."""
+    import math
+    import random
+    import struct
+
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from sfc_interfaces.msg import FeedCondition, FlowSetpoint, NarxState, OutletMeasurement
+    from sfc_ros import loop_wire
+
+    rnd = random.Random(18)
+
+    def text():
+        return "".join(rnd.choice("abµé_") for _ in range(rnd.randint(0, 9)))
+
+    def doubles(k):
+        return [rnd.choice((rnd.uniform(-1e3, 1e3), math.nan, 0.0, -0.0, 1e-300)) for _ in range(k)]
+
+    signer = la.LoopSigner(keys[la.PLANT_ID], la.PLANT_ID)
+    for _ in range(120):
+        msgs = {
+            la.OUTLET: OutletMeasurement(step=rnd.randint(0, 2**32 - 1), t_pm_k=doubles(1)[0], d90_m=doubles(1)[0],
+                                         particle_count=rnd.randint(0, 2**32 - 1)),
+            la.FEED: FeedCondition(step=rnd.randint(0, 99), w_cryst=doubles(1)[0], t_tm_in_k=doubles(1)[0]),
+            la.APPLIED: FlowSetpoint(step=rnd.randint(0, 99), q_tm_m3s=doubles(1)[0], source=text(),
+                                     held=rnd.random() < 0.5, controller_id=text(),
+                                     sequence=rnd.randint(0, 2**63 - 1)),     # int64 in the canonical bytes
+            la.NARX_STATE: NarxState(step=rnd.randint(0, 99), lag=rnd.randint(0, 255),
+                                     output_names=[text() for _ in range(rnd.randint(0, 7))],
+                                     input_names=[text() for _ in range(rnd.randint(0, 4))],
+                                     y_history=doubles(rnd.randint(0, 30)), u_history=doubles(rnd.randint(0, 20)),
+                                     w_cryst=doubles(1)[0], valid=rnd.random() < 0.5, reason=text()),
+        }
+        for kind, msg in msgs.items():
+            msg.header.frame_id = text()
+            msg.header.stamp.sec, msg.header.stamp.nanosec = rnd.randint(0, 2**31 - 1), rnd.randint(0, 10**9 - 1)
+            signer.sign_msg(kind, msg)
+            msg.signer_tag = list(msg.signer_tag)
+            raw = serialize_message(msg)
+            back = deserialize_message(raw, type(msg))
+            c = loop_wire.canonical(kind, raw)
+            assert c is not None, kind
+            assert c.canonical == la.canonical_bytes(kind, back, back.step, la.msg_stamp_ns(back), back.signer_id,
+                                                     back.signer_sequence), kind
+            assert (c.signer_id, c.sequence, c.tag, c.step, c.stamp_ns) == (
+                back.signer_id, back.signer_sequence, back.signer_tag.tobytes(), back.step, la.msg_stamp_ns(back))
+            at = c.sequence_at                     # where a rogue_publisher writes its forged sequence / tag
+            assert struct.unpack_from(c.byte_order + "Q", raw, at)[0] == back.signer_sequence
+            assert raw[at + 8:at + 40] == back.signer_tag.tobytes()
+            v = la.InputVerifier(dict(keys), {kind: la.PLANT_ID})
+            assert v.check(kind, None, c.signer_id, c.sequence, c.tag, canonical=c.canonical) is None
+    om = OutletMeasurement(step=1)
+    assert loop_wire.canonical(la.OUTLET, b"\x00\x07\x00\x00" + bytes(60)) is None      # not plain CDR
+    assert loop_wire.canonical(la.OUTLET, serialize_message(om)[:30]) is None           # truncated
+    assert loop_wire.canonical(la.MPC_DIAGNOSTICS, serialize_message(om)) is None       # no wire reader

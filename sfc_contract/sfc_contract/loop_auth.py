@@ -80,6 +80,9 @@ FIELDS: Dict[str, Tuple[Tuple[str, ...], Tuple[str, ...], Tuple[str, ...], Tuple
                       ("model_kind", "status", "fallback_reason"), ()),
     MODE_REQUEST: ((), (), (), ("mode",), ()),
 }
+#: how the MPC's diagnostics begin the fallback reason of a step answered without an authenticated state
+#: (only forged / replayed ones came; sfc run counts these steps and exits 3)
+NO_AUTHENTICATED_STATE = "no authenticated NarxState"
 #: the oldest / most future-dated mode request the plant applies [s of wall clock]
 MODE_REQUEST_MAX_AGE_S = 30.0
 STALE_REQUEST = "stale_request"        # a mode request stamped too far from the plant's wall clock
@@ -140,6 +143,27 @@ def canonical_bytes(kind: str, msg, step: int, stamp_ns: int, signer_id: str, se
         items = list(get(n))
         parts.append(_U32.pack(len(items)))
         parts += [_string(s) for s in items]
+    return b"".join(parts)
+
+
+def canonical_join(kind: str, step: int, stamp_ns: int, sequence: int, signer_id: bytes, doubles, ints,
+                   arrays_be: Sequence[Tuple[int, bytes]], strings: Sequence[bytes],
+                   string_arrays: Sequence[Sequence[bytes]]) -> bytes:
+    """:func:`canonical_bytes` from parts already in wire form (a reader of serialized samples,
+    sfc_ros.loop_wire.canonical): ``signer_id`` and ``strings`` as UTF-8 bytes, ``doubles`` / ``ints``
+    the type's fixed fields in :data:`FIELDS` order, ``arrays_be`` (count, big-endian IEEE bytes) per
+    double array. The same bytes as :func:`canonical_bytes` of the decoded message."""
+    u32 = _U32.pack
+    parts = [_CONTEXTS[kind], _HEAD.pack(step, stamp_ns, sequence), u32(len(signer_id)), signer_id,
+             _FIXED[kind].pack(len(doubles), *doubles, *ints)]
+    for k, b in arrays_be:
+        parts += (u32(k), b)
+    for b in strings:
+        parts += (u32(len(b)), b)
+    for items in string_arrays:
+        parts.append(u32(len(items)))
+        for b in items:
+            parts += (u32(len(b)), b)
     return b"".join(parts)
 
 
@@ -302,24 +326,28 @@ class InputVerifier:
     accepted: Counter = field(default_factory=Counter)
     window: Counter = field(default_factory=Counter)
     window_last: Dict[Tuple[str, str], Refusal] = field(default_factory=dict)
+    n_refused: int = 0                 # every refusal so far (the sum of ``refused``)
 
     def check(self, kind: str, msg, signer_id: str, sequence: int, auth_tag,
-              step: Optional[int] = None, stamp_ns: Optional[int] = None) -> Optional[Refusal]:
+              step: Optional[int] = None, stamp_ns: Optional[int] = None,
+              canonical: Optional[bytes] = None) -> Optional[Refusal]:
         """None when ``msg`` of ``kind`` is signed by the signer trusted for it, its tag verifies and its
         sequence is new; else the :class:`Refusal` (counted). Changes nothing on success: call
-        :meth:`accept` once the sample is used."""
-        bad = self._check(kind, msg, signer_id, sequence, auth_tag, step, stamp_ns)
+        :meth:`accept` once the sample is used. ``canonical``: the sample's canonical bytes when the
+        caller has them already (read from its serialized form; ``msg`` is then not read)."""
+        bad = self._check(kind, msg, signer_id, sequence, auth_tag, step, stamp_ns, canonical)
         if bad is None:
             return None
         cat, text = bad
         r = Refusal(kind, cat, text, signer_id if isinstance(signer_id, str) and len(signer_id) <= MAX_ID_CHARS
                     else "")
         self.refused[(kind, cat)] += 1
+        self.n_refused += 1
         self.window[(kind, cat)] += 1
         self.window_last[(kind, cat)] = r
         return r
 
-    def _check(self, kind, msg, signer_id, sequence, auth_tag, step, stamp_ns):
+    def _check(self, kind, msg, signer_id, sequence, auth_tag, step, stamp_ns, canonical=None):
         if not isinstance(signer_id, str) or len(signer_id) > MAX_ID_CHARS:
             return OVERSIZED, f"signer_id over {MAX_ID_CHARS} characters"
         tag_bytes = bytes(auth_tag) if auth_tag is not None else b""
@@ -331,9 +359,12 @@ class InputVerifier:
         if key is None:
             return UNKNOWN_SIGNER, f"{kind} signed by {signer_id!r}: no key for it here"
         try:
-            step = msg_step(kind, msg) if step is None else step
-            stamp = msg_stamp_ns(msg) if stamp_ns is None else stamp_ns
-            expected = tag(key, kind, msg, step, stamp, signer_id, sequence)
+            if canonical is not None:
+                expected = hmac.new(key, canonical, hashlib.sha256).digest()
+            else:
+                step = msg_step(kind, msg) if step is None else step
+                stamp = msg_stamp_ns(msg) if stamp_ns is None else stamp_ns
+                expected = tag(key, kind, msg, step, stamp, signer_id, sequence)
         except (struct.error, ValueError, OverflowError, TypeError):
             return BAD_TAG, f"{kind}: a signed field is outside its wire type"
         if not hmac.compare_digest(expected, tag_bytes):
@@ -353,6 +384,7 @@ class InputVerifier:
         """Count a refusal the caller decided after :meth:`check` (e.g. a stale mode request)."""
         r = Refusal(kind, category, text, signer_id)
         self.refused[(kind, category)] += 1
+        self.n_refused += 1
         self.window[(kind, category)] += 1
         self.window_last[(kind, category)] = r
         return r

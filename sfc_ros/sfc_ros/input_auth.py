@@ -12,17 +12,25 @@ signs and verifies nothing and says so in its report (WARN).
 """
 from __future__ import annotations
 
-from typing import Dict, Mapping, Optional
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Dict, Mapping, Optional
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidHandle
+from rclpy.serialization import deserialize_message
 
 from sfc_contract import loop_auth as la
 from sfc_ros import loop_wire, topics
-from sfc_ros.internals import take_one
+from sfc_ros.internals import take_queued
 
-#: samples one subscription callback takes from its reader before the executor moves on
+#: samples one take from a reader hands on before the next input is polled
 DRAIN_MAX = 500
+#: under a flood of forged samples: how long one wake-up keeps polling the node's inputs [s], and how
+#: often [s] (NodeAuth.subscribe)
+FLOOD_BUDGET_S = 0.005
+FLOOD_POLL_S = 0.0005
 #: bounds of a report's message / a value
 MAX_MESSAGE_CHARS = 480
 MAX_DETAIL_CHARS = 240
@@ -38,6 +46,16 @@ def endpoints(node, topic: str):
     for i in node.get_publishers_info_by_topic(topic):
         out.append(la.Endpoint(i.node_namespace.rstrip("/") + "/" + i.node_name, la.gid_hex(i.endpoint_gid)))
     return out
+
+
+@dataclass
+class _Input:
+    """One subscription made through :meth:`NodeAuth.subscribe` (``kind`` None: handed on unverified)."""
+    msg_type: Any
+    callback: Callable
+    kind: Optional[str]
+    batch: bool
+    sub: Any = None
 
 
 class NodeAuth:
@@ -82,9 +100,10 @@ class NodeAuth:
         for topic, producer in watch.items():
             self.watches[topic] = la.PublisherWatch(topic, producer)
         self.alarms = 0
+        self._inputs: list = []
         self.pub_diag = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 100)
-        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._timer = node.create_timer(report_period_s, self.report, clock=self._steady)
+        self.steady_clock = Clock(clock_type=ClockType.STEADY_TIME)
+        self._timer = node.create_timer(report_period_s, self.report, clock=self.steady_clock)
         self.stamp_s = 0.0          # the node sets the sim time its reports carry
 
     # ------------------------------------------------------------------------------ use
@@ -92,52 +111,80 @@ class NodeAuth:
                   batch: bool = False):
         """A subscription that verifies before the node sees a sample (``kind``: its message type in
         sfc_contract.loop_auth) and whose callback, after its sample, takes what else the reader
-        holds (up to :data:`DRAIN_MAX`): a flood of forged samples costs one executor wake-up (a few
-        hundred microseconds in rclpy) per batch, not per sample. With a key ring the samples are
-        taken raw and checked from their CDR bytes (sfc_ros.loop_wire: no message object for a
-        refused sample); only a verified one is deserialized and handed to ``callback`` (each in
-        order, or with ``batch`` the verified ones of a wake-up as one list). Without a key ring (or
-        ``kind``) every sample is handed on."""
-        holder = []
-        verify = kind is not None and self.verifier is not None
+        holds (up to :data:`DRAIN_MAX`). With a key ring the samples are taken raw and checked from
+        their CDR bytes (sfc_ros.loop_wire: no message object for a refused sample); only a verified
+        one is deserialized and handed to ``callback`` (each in order, or with ``batch`` the
+        verified ones of one take as a list). Without a key ring (or ``kind``) every sample is
+        handed on.
 
-        def checked(raw):
-            return self._checked(kind, msg_type, raw) if verify else raw
+        Under a flood (this wake-up refused something) the callback does not return to the executor
+        at once: for up to :data:`FLOOD_BUDGET_S` it polls every input this NodeAuth subscribed
+        (:meth:`poll_inputs`) every :data:`FLOOD_POLL_S`, so that forged samples arriving one by one
+        cost one executor wake-up (a few hundred microseconds in rclpy, more than a refusal) per
+        budget instead of one per sample, and a producer's sample on any of the node's inputs is
+        handed on as soon as it is polled. Without refusals it returns at once."""
+        inp = _Input(msg_type, callback, kind if self.verifier is not None else None, batch)
 
-        def drained(first):
-            out: list = []
-            emit = out.append if batch else callback
-            m = checked(first)
+        def on_sample(first):
+            refused = self._refused()
+            self._take(inp, first)
+            if self._refused() != refused:
+                self.poll_inputs()
+
+        inp.sub = self.node.create_subscription(msg_type, topic, on_sample, qos, raw=inp.kind is not None)
+        self._inputs.append(inp)
+        return inp.sub
+
+    def _refused(self) -> int:
+        return self.verifier.n_refused if self.verifier is not None else 0
+
+    def _take(self, inp: "_Input", first=None) -> int:
+        """``first`` (if given), then what ``inp``'s reader holds (up to DRAIN_MAX), verified and handed
+        on; the number of samples taken."""
+        out: list = []
+        emit = out.append if inp.batch else inp.callback
+        n = 0
+        if first is not None:
+            n += 1
+            m = self._checked(inp.kind, inp.msg_type, first) if inp.kind else first
             if m is not None:
                 emit(m)
-            sub = holder[0]
-            for _ in range(DRAIN_MAX):
-                got = take_one(sub, raw=verify)
-                if got is None:
-                    break
-                m = checked(got[0])
+        try:
+            for got in take_queued(inp.sub, raw=inp.kind is not None, limit=DRAIN_MAX):
+                n += 1
+                m = self._checked(inp.kind, inp.msg_type, got[0]) if inp.kind else got[0]
                 if m is not None:
                     emit(m)
-            if batch and out:
-                callback(out)
+        except InvalidHandle:          # shutting down
+            pass
+        if inp.batch and out:
+            inp.callback(out)
+        return n
 
-        sub = self.node.create_subscription(msg_type, topic, drained, qos, raw=verify)
-        holder.append(sub)
-        return sub
+    def poll_inputs(self, budget_s: Optional[float] = None) -> None:
+        """Take from every input for ``budget_s`` (default :data:`FLOOD_BUDGET_S`), its readers polled
+        every :data:`FLOOD_POLL_S`; ends early once a whole budget's poll refused nothing."""
+        deadline = time.monotonic() + (FLOOD_BUDGET_S if budget_s is None else budget_s)
+        while True:
+            for inp in self._inputs:
+                self._take(inp)
+            if time.monotonic() + FLOOD_POLL_S > deadline:
+                return
+            time.sleep(FLOOD_POLL_S)
 
     def _checked(self, kind: str, msg_type, raw: bytes):
-        """The message of a raw sample that verifies, else None (the refusal counted)."""
-        from rclpy.serialization import deserialize_message
-
-        f = loop_wire.parse(kind, raw)
-        if f is None:                       # not plain CDR: the ordinary way
+        """The message of a raw sample that verifies, else None (the refusal counted). The tag is
+        checked over canonical bytes read from the CDR bytes (sfc_ros.loop_wire.canonical: no
+        message object, no string decoded); only a verified sample is deserialized."""
+        c = loop_wire.canonical(kind, raw)
+        if c is None:                       # not plain CDR: the ordinary way
             msg = deserialize_message(raw, msg_type)
             return None if self.refuse(kind, msg) else msg
         v = self.verifier
-        if v.check(kind, f, f["signer_id"], f["signer_sequence"], f["signer_tag"], step=f["step"],
-                   stamp_ns=f["stamp_ns"]) is not None:
+        if v.check(kind, None, c.signer_id, c.sequence, c.tag, step=c.step, stamp_ns=c.stamp_ns,
+                   canonical=c.canonical) is not None:
             return None
-        v.accept(kind, f["signer_id"], f["signer_sequence"], f["signer_tag"])
+        v.accept(kind, c.signer_id, c.sequence, c.tag)
         return deserialize_message(raw, msg_type)
 
     def sign(self, kind: str, msg):

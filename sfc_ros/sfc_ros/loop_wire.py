@@ -11,8 +11,9 @@ way. tests/test_loop_auth.py checks the reader against rclpy's serialization.
 """
 from __future__ import annotations
 
+import array
 import struct
-from typing import Callable, Dict, Optional
+from typing import Callable, Dict, NamedTuple, Optional
 
 from sfc_contract import loop_auth as la
 from sfc_contract.authority import TAG_BYTES as _TAG
@@ -150,4 +151,181 @@ def parse(kind: str, raw: bytes) -> Optional[dict]:
     try:
         return parser(_Reader(bytes(raw), e))
     except (_Bad, struct.error, UnicodeDecodeError, IndexError):
+        return None
+
+
+# ------------------------------------------------------------------ canonical bytes from the wire
+def _wstring(raw: bytes, off: int, e: str, n_raw: int):
+    """(UTF-8 bytes without the NUL, next offset) of the CDR string at ``off`` (aligned to 4 here)."""
+    off = _BASE + ((off - _BASE + 3) & -4)
+    if off + 4 > n_raw:
+        raise _Bad()
+    (n,) = struct.unpack_from(e + "I", raw, off)
+    off += 4
+    if n > _MAX_STRING or off + n > n_raw:
+        raise _Bad()
+    return (raw[off:off + n - 1] if n else b""), off + n
+
+
+def _wstrings(raw: bytes, off: int, e: str, n_raw: int):
+    """(list of UTF-8 bytes, next offset) of the CDR string sequence at ``off`` (one loop, no call
+    per string: a NARX state carries a dozen names)."""
+    off = (off + 3) & -4                     # 4-alignment relative to _BASE (4) is absolute
+    if off + 4 > n_raw:
+        raise _Bad()
+    unpack = struct.unpack_from
+    fmt = e + "I"
+    (k,) = unpack(fmt, raw, off)
+    off += 4
+    if k > _MAX_ITEMS:
+        raise _Bad()
+    out = []
+    for _ in range(k):
+        off = (off + 3) & -4
+        (n,) = unpack(fmt, raw, off)
+        off += 4
+        if n > _MAX_STRING or off + n > n_raw:
+            raise _Bad()
+        out.append(raw[off:off + n - 1] if n else b"")
+        off += n
+    return out, off
+
+
+def _wdoubles_be(raw: bytes, off: int, e: str, n_raw: int):
+    """(count, big-endian IEEE bytes, next offset) of the CDR double sequence at ``off``."""
+    off = _BASE + ((off - _BASE + 3) & -4)
+    if off + 4 > n_raw:
+        raise _Bad()
+    (k,) = struct.unpack_from(e + "I", raw, off)
+    off += 4
+    if k > _MAX_ITEMS:
+        raise _Bad()
+    if k:
+        off = _BASE + ((off - _BASE + 7) & -8)
+    end = off + 8 * k
+    if end > n_raw:
+        raise _Bad()
+    b = raw[off:end]
+    if e == "<":
+        a = array.array("d")
+        a.frombytes(b)
+        a.byteswap()
+        b = a.tobytes()
+    return k, b, end
+
+
+def _wheader(raw: bytes, e: str, n_raw: int):
+    """(stamp_ns, step, next offset) of the std_msgs/Header + uint32 step every loop message starts with."""
+    if n_raw < 16:
+        raise _Bad()
+    sec, nanosec = struct.unpack_from(e + "iI", raw, _BASE)
+    _frame, off = _wstring(raw, _BASE + 8, e, n_raw)
+    off = _BASE + ((off - _BASE + 3) & -4)
+    if off + 4 > n_raw:
+        raise _Bad()
+    (step,) = struct.unpack_from(e + "I", raw, off)
+    return sec * 1_000_000_000 + nanosec, step, off + 4
+
+
+def _wfixed(raw: bytes, off: int, e: str, n_raw: int, k: int):
+    """``k`` doubles at ``off`` (aligned to 8) and the next offset."""
+    off = _BASE + ((off - _BASE + 7) & -8)
+    if off + 8 * k > n_raw:
+        raise _Bad()
+    return struct.unpack_from(f"{e}{k}d", raw, off), off + 8 * k
+
+
+def _wsigner(raw: bytes, off: int, e: str, n_raw: int):
+    sid, off = _wstring(raw, off, e, n_raw)
+    off = _BASE + ((off - _BASE + 7) & -8)
+    if off + 8 + _TAG > n_raw:
+        raise _Bad()
+    (seq,) = struct.unpack_from(e + "Q", raw, off)
+    return sid, seq, raw[off + 8:off + 8 + _TAG], off
+
+
+def _u8(raw: bytes, off: int, n_raw: int):
+    if off >= n_raw:
+        raise _Bad()
+    return raw[off], off + 1
+
+
+def _c_outlet(raw, e, n_raw):
+    stamp, step, off = _wheader(raw, e, n_raw)
+    d, off = _wfixed(raw, off, e, n_raw, 6)
+    off = _BASE + ((off - _BASE + 3) & -4)
+    if off + 4 > n_raw:
+        raise _Bad()
+    (count,) = struct.unpack_from(e + "I", raw, off)
+    sid, seq, tag, at = _wsigner(raw, off + 4, e, n_raw)
+    return at, la.OUTLET, stamp, step, sid, seq, tag, d, (count,), (), (), ()
+
+
+def _c_feed(raw, e, n_raw):
+    stamp, step, off = _wheader(raw, e, n_raw)
+    d, off = _wfixed(raw, off, e, n_raw, 4)
+    sid, seq, tag, at = _wsigner(raw, off, e, n_raw)
+    return at, la.FEED, stamp, step, sid, seq, tag, d, (), (), (), ()
+
+
+def _c_applied(raw, e, n_raw):
+    stamp, step, off = _wheader(raw, e, n_raw)
+    d, off = _wfixed(raw, off, e, n_raw, 3)
+    source, off = _wstring(raw, off, e, n_raw)
+    held, off = _u8(raw, off, n_raw)
+    cid, off = _wstring(raw, off, e, n_raw)
+    off = _BASE + ((off - _BASE + 7) & -8)
+    if off + 8 + _TAG > n_raw:
+        raise _Bad()
+    (sequence,) = struct.unpack_from(e + "Q", raw, off)
+    sid, seq, tag, at = _wsigner(raw, off + 8 + _TAG, e, n_raw)
+    return at, la.APPLIED, stamp, step, sid, seq, tag, d, (1 if held else 0, sequence), (), (source, cid), ()
+
+
+def _c_state(raw, e, n_raw):
+    stamp, step, off = _wheader(raw, e, n_raw)
+    lag, off = _u8(raw, off, n_raw)
+    outs, off = _wstrings(raw, off, e, n_raw)
+    ins, off = _wstrings(raw, off, e, n_raw)
+    ky, y, off = _wdoubles_be(raw, off, e, n_raw)
+    ku, u, off = _wdoubles_be(raw, off, e, n_raw)
+    (w,), off = _wfixed(raw, off, e, n_raw, 1)
+    valid, off = _u8(raw, off, n_raw)
+    reason, off = _wstring(raw, off, e, n_raw)
+    sid, seq, tag, at = _wsigner(raw, off, e, n_raw)
+    return (at, la.NARX_STATE, stamp, step, sid, seq, tag, (w,), (lag, 1 if valid else 0), ((ky, y), (ku, u)),
+            (reason,), (outs, ins))
+
+
+_CANONICAL = {la.OUTLET: _c_outlet, la.FEED: _c_feed, la.APPLIED: _c_applied, la.NARX_STATE: _c_state}
+
+
+class Signed(NamedTuple):
+    """What a consumer checks of a serialized loop message (:func:`canonical`)."""
+    canonical: bytes
+    signer_id: str
+    sequence: int
+    tag: bytes
+    step: int
+    stamp_ns: int
+    sequence_at: int          # offset of signer_sequence in the sample (signer_tag follows it)
+    byte_order: str           # '<' or '>' (of the sample's CDR)
+
+
+def canonical(kind: str, raw: bytes) -> Optional[Signed]:
+    """The canonical bytes (sfc_contract.loop_auth.canonical_bytes) and signer fields of a serialized
+    message of ``kind``, read from its CDR bytes without decoding it: strings stay bytes, doubles are
+    byte-swapped as a block. The cheapest check of a forged sample (a refusal costs these reads and
+    one HMAC). None when it is not plain CDR or does not fit the layout (deserialize it instead),
+    or when its signer id is not UTF-8."""
+    e = _ENCAPSULATIONS.get(bytes(raw[:2]))
+    c = _CANONICAL.get(kind)
+    if e is None or c is None:
+        return None
+    try:
+        raw = bytes(raw)
+        at, k, stamp, step, sid, seq, tag, d, ints, arrays, strings, string_arrays = c(raw, e, len(raw))
+        can = la.canonical_join(k, step, stamp, seq, sid, d, ints, arrays, strings, string_arrays)
+        return Signed(can, sid.decode("utf-8"), seq, tag, step, stamp, at, e)
+    except (_Bad, struct.error, UnicodeDecodeError, IndexError, OverflowError):
         return None
