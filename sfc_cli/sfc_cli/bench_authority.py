@@ -34,6 +34,7 @@ import os
 import signal
 import statistics
 import tempfile
+import threading
 import time
 
 from sfc_cli.bench_graph import PLANT_COMMON, _domain, _plant_report
@@ -44,11 +45,63 @@ from sfc_ros.launcher import Graph, release_domain
 
 ROGUE_RATE_HZ = 5000.0
 INVALID_RATE_HZ = 4800.0
+_TICKS = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def _cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of process ``pid`` so far (Linux /proc), None when it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / _TICKS
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+class CpuSampler:
+    """The CPU each node process used while the plant ran: /proc/<pid>/stat read every 0.1 s in a
+    thread; :meth:`shares` gives CPU seconds per wall second (1.0 = one core) per node name, from the
+    first sample to the last one taken while every process was alive."""
+
+    def __init__(self, nodes, period_s: float = 0.1):
+        self.nodes, self.period_s = list(nodes), period_s
+        self.first: dict = {}
+        self.last: dict = {}
+        self.t_first = self.t_last = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            now = time.monotonic()
+            got = {n.name: _cpu_s(n.pid) for n in self.nodes}
+            if any(v is None for v in got.values()):
+                if self.t_first is not None:
+                    return              # one has exited (the plant at max_steps): keep the last full set
+            elif self.t_first is None:
+                self.first, self.t_first = got, now
+            else:
+                self.last, self.t_last = got, now
+            self._stop.wait(self.period_s)
+
+    def shares(self) -> dict:
+        if self.t_first is None or self.t_last is None or self.t_last <= self.t_first:
+            return {}
+        dt = self.t_last - self.t_first
+        return {k: round((self.last[k] - self.first[k]) / dt, 3) for k in self.first}
 
 
 def measure(n_steps: int, rogue: str | None = None, rate_hz: float = ROGUE_RATE_HZ,
             domain_id: int | None = None, timeout_s: float = 180.0, signed_all: bool = False,
-            input_flood: bool = False) -> dict:
+            input_flood: bool = False, rogue_nice: int = 0) -> dict:
     """The signed lockstep loop for n_steps, with a rogue of ``rogue`` kind (valid | mixed) or none;
     ``signed_all``: every loop message signed and verified (key rings); ``input_flood``: (all signed)
     two rogues forging outlet and state samples at rate_hz / 2 each. Steps, wall_s, steps_per_10s,
@@ -74,10 +127,11 @@ def measure(n_steps: int, rogue: str | None = None, rate_hz: float = ROGUE_RATE_
                                                 "--kind", rogue, "--controller-id", "sfc_responder"]))
             if input_flood:
                 half = str(rate_hz / 2)
-                floods.append(graph.start("rogue_outlet", "sfc_testing", "rogue_publisher", args=[
+                nice = ["nice", "-n", str(rogue_nice)] if rogue_nice else []
+                floods.append(graph.start("rogue_outlet", "sfc_testing", "rogue_publisher", prefix=nice, args=[
                     "--topic", "outlet", "--kind", "scaled", "--scale", "0.3", "--step-offset", "1",
                     "--rate-hz", half, "--duration-s", str(timeout_s), "--node-name", "sfc_rogue_outlet"]))
-                floods.append(graph.start("rogue_state", "sfc_testing", "rogue_publisher", args=[
+                floods.append(graph.start("rogue_state", "sfc_testing", "rogue_publisher", prefix=nice, args=[
                     "--topic", "narx_state", "--kind", "scaled", "--scale", "0.6",
                     "--rate-hz", half, "--duration-s", str(timeout_s), "--node-name", "sfc_rogue_state"]))
             plant = graph.start("plant", "sfc_plant", "plant_node",
@@ -88,7 +142,8 @@ def measure(n_steps: int, rogue: str | None = None, rate_hz: float = ROGUE_RATE_
                                 params_files=[str(bringup_file("config", "plant.yaml"))])
             if floods:
                 time.sleep(0.5)        # the flood is on before the plant's step 0 (its startup settles 1 s)
-            r = _plant_report(plant, timeout_s)
+            with CpuSampler(graph.nodes) as cpu:
+                r = _plant_report(plant, timeout_s)
             rates = []
             for flood in floods:
                 flood.stop(signal.SIGINT, timeout_s=10)
@@ -101,7 +156,7 @@ def measure(n_steps: int, rogue: str | None = None, rate_hz: float = ROGUE_RATE_
     finally:
         if allocated:
             release_domain(domain)
-    return dict(r, steps_per_10s=10.0 * r["steps"] / r["wall_s"], rogue=report, logs=logs)
+    return dict(r, steps_per_10s=10.0 * r["steps"] / r["wall_s"], rogue=report, logs=logs, cpu=cpu.shares())
 
 
 def sign_verify_cost_us(n: int = 4000) -> tuple[float, float]:

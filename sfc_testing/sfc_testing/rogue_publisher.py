@@ -42,6 +42,7 @@ import json
 import math
 import os
 import signal
+import struct
 import sys
 import time
 
@@ -202,18 +203,23 @@ def _run(node, a, report: dict) -> int:
 
 
 def _run_input(node, a, report: dict) -> int:
-    """Attacks on the controller's inputs (module docstring)."""
-    import copy
-
+    """Attacks on the controller's inputs (module docstring). The forged samples go out as serialized
+    bytes: one template per genuine sample (deserialized, altered, serialized once), then per message
+    only its signer sequence and tag are written into a copy (sfc_ros.loop_wire.canonical), so the
+    rogue sends at its rate on a loaded machine instead of spending a core building messages; it takes
+    what it receives raw and skips its own samples by their sequence, deserializing only genuine ones.
+    With ``--key-file`` each forged message is signed for real (built and serialized per message)."""
     import numpy as np
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import deserialize_message, serialize_message
     from rosgraph_msgs.msg import Clock
 
     from sfc_contract import authority as au
     from sfc_contract import loop_auth as la
     from sfc_contract.topics import CLOCK, NARX_STATE, OUTLET
     from sfc_interfaces.msg import NarxState, OutletMeasurement
+    from sfc_ros import loop_wire
     from sfc_ros.internals import take_queued
 
     qos = QoSProfile(depth=a.depth, reliability=ReliabilityPolicy.RELIABLE)
@@ -224,31 +230,32 @@ def _run_input(node, a, report: dict) -> int:
         msg_type, topic, kind_name = {"outlet": (OutletMeasurement, OUTLET, la.OUTLET),
                                       "narx_state": (NarxState, NARX_STATE, la.NARX_STATE)}[a.topic]
         pub = node.create_publisher(msg_type, topic, qos)
-    genuine: list = []
+    genuine: list = []         # serialized genuine samples, oldest first (at most 500)
     seen = {"n": 0}
     have: set = set()          # sequences of the genuine samples kept
     ours: set = set()          # sequences this rogue put on forged samples (it receives its own too)
 
-    def keep(m):
-        seq = int(m.signer_sequence)
-        if seq in ours or seq in have:
+    def keep(raw: bytes):
+        c = loop_wire.canonical(kind_name, raw)
+        if c is None or c.sequence in ours or c.sequence in have:
             return
         seen["n"] += 1
-        have.add(seq)
-        genuine.append(m)
+        have.add(c.sequence)
+        genuine.append((raw, c.sequence))
         if len(genuine) > 500:
-            have.discard(int(genuine.pop(0).signer_sequence))
+            have.discard(genuine.pop(0)[1])
 
-    def on_genuine(m):
-        # it receives its own samples too: take the whole queue per wake-up, keep the genuine ones
-        keep(m)
-        for got in take_queued(sub, raw=False):
+    def on_genuine(raw):
+        # it receives its own samples too: take the whole queue per wake-up (raw: no message object
+        # for its own), keep the genuine ones
+        keep(raw)
+        for got in take_queued(sub, raw=True):
             keep(got[0])
 
     if msg_type is not None:
         sub = node.create_subscription(msg_type, topic, on_genuine,
                                        QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1,
-                                                  reliability=ReliabilityPolicy.RELIABLE))
+                                                  reliability=ReliabilityPolicy.RELIABLE), raw=True)
     ex = SingleThreadedExecutor()
     ex.add_node(node)
     end = time.monotonic() + a.wait_timeout_s
@@ -262,6 +269,23 @@ def _run_input(node, a, report: dict) -> int:
         if a.key_file else None
     rng = np.random.default_rng(0x5EED)
     by_kind = report["by_kind"]
+    template = {"of": None, "msg": None, "raw": None, "at": 0, "fmt": "<Q", "seq0": 0}
+
+    def forged_template():
+        """The altered copy of the newest genuine sample (message and serialized template)."""
+        if template["of"] is not genuine[-1]:
+            m = deserialize_message(genuine[-1][0], msg_type)
+            template["seq0"] = int(m.signer_sequence)
+            m.step = int(m.step) + a.step_offset
+            if a.topic == "outlet":
+                m.d10_m, m.d50_m, m.d90_m = (a.scale * m.d10_m, a.scale * m.d50_m, a.scale * m.d90_m)
+            else:
+                m.y_history = [a.scale * v for v in m.y_history]
+            raw = serialize_message(m)
+            c = loop_wire.canonical(kind_name, raw)
+            template.update(of=genuine[-1], msg=m, raw=raw, at=c.sequence_at, fmt=c.byte_order + "Q")
+        return template
+
     t0 = time.monotonic()
     next_spin = t0
     i = 0
@@ -285,21 +309,22 @@ def _run_input(node, a, report: dict) -> int:
                 time.sleep(0.002)
                 continue
             elif a.kind == "replay":
-                m = genuine[i % len(genuine)]                 # unchanged: a valid tag of an earlier step
+                m = genuine[i % len(genuine)][0]              # unchanged: a valid tag of an earlier step
             else:
-                m = copy.deepcopy(genuine[-1])
-                m.step = int(m.step) + a.step_offset
-                if a.topic == "outlet":
-                    m.d10_m, m.d50_m, m.d90_m = (a.scale * m.d10_m, a.scale * m.d50_m, a.scale * m.d90_m)
-                else:
-                    m.y_history = [a.scale * v for v in m.y_history]
+                tp = forged_template()
                 if signer is not None:
+                    m = tp["msg"]
                     signer.sign_msg(kind_name, m)
                     m.signer_tag = list(m.signer_tag)
+                    seq = int(m.signer_sequence)
                 else:
-                    m.signer_sequence = int(m.signer_sequence) + (1 << 40) + i   # above the genuine ones
-                    m.signer_tag = rng.integers(0, 256, au.TAG_BYTES, dtype=np.uint8)
-                ours.add(int(m.signer_sequence))
+                    seq = tp["seq0"] + (1 << 40) + i          # above the genuine ones
+                    buf = bytearray(tp["raw"])
+                    at = tp["at"]
+                    struct.pack_into(tp["fmt"], buf, at, seq)
+                    buf[at + 8:at + 8 + au.TAG_BYTES] = rng.bytes(au.TAG_BYTES)
+                    m = bytes(buf)
+                ours.add(seq)
             pub.publish(m)
             i += 1
             by_kind[a.kind] = by_kind.get(a.kind, 0) + 1
