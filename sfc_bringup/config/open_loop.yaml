@@ -14,6 +14,9 @@ sfc_open_loop:
     plan_steps: 80                          # plan length = horizon of the one solve (sfc run: the scenario's control steps)
     plan_deadline_s: 120.0                  # wall-clock limit of the planning solve [s] (the plant must wait longer)
     authority_key_file: ""                  # command authority key (docs/authority.md); '' = unsigned setpoints
+    authority_keyring_file: ""              # the estimator's and plant's keys (docs/authority.md); '' = unverified
+    authority_estimator_id: sfc_estimator   # the only producer of the NARX state
+    authority_plant_id: sfc_plant           # the only producer of the feed
     # --- horizon and scenario tree
     horizon: 20                             # not used here: the plan's horizon is plan_steps
     robust_horizon: 1                       # 1: branch once (3 scenarios for cqr / bll); 0: no branching

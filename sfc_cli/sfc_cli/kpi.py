@@ -99,7 +99,8 @@ def applied_kpis(applied, first_step: int) -> dict:
 
 def applied_warnings(kpis: dict, allow_holds: bool = False) -> list[str]:
     """Why the applied flows were not all the controller's (empty: they were): steps held (unless
-    ``allow_holds``) or applied from another source. ``sfc run`` prints them and exits 3."""
+    ``allow_holds``), applied from another source, or answered with the fallback for want of an
+    authenticated state. ``sfc run`` prints them and exits 3."""
     out = []
     n_other, n_hold = kpis.get("applied_other_steps", 0), kpis.get("applied_hold_steps", 0)
     if n_other:
@@ -110,6 +111,10 @@ def applied_warnings(kpis: dict, allow_holds: bool = False) -> list[str]:
         out.append(f"{n_hold} step(s) held the previous setpoint (lockstep misses: "
                    f"{100 * kpis.get('applied_hold_share', 0.0):.1f} % of the control steps); "
                    "--allow-holds accepts them")
+    n_unauth = kpis.get("unauthenticated_input_steps", 0)
+    if n_unauth:
+        out.append(f"{n_unauth} step(s) answered with the MPC's fallback: no authenticated NARX state came for "
+                   "them, only forged / replayed ones (refused; docs/authority.md)")
     return out
 
 
@@ -126,9 +131,10 @@ def control_kpis(tabs: dict) -> dict:
         warmup = int(np.argmax(valid)) if valid.any() else len(diag)
         source = "estimator"
     counted = diag.iloc[warmup:]
+    unauth = _unauthenticated_steps(diag)
     if counted.empty:
         return {"steps": 0, "warmup_steps": warmup, "warmup_source": source, "d90_limit_m": lim,
-                **applied_kpis(tabs.get(APPLIED), np.iinfo(np.int64).max)}
+                "unauthenticated_input_steps": unauth, **applied_kpis(tabs.get(APPLIED), np.iinfo(np.int64).max)}
     outlet = tabs.get(OUTLET)
     d90 = np.array([])
     if outlet is not None and not outlet.empty:
@@ -151,8 +157,19 @@ def control_kpis(tabs: dict) -> dict:
         "solve_time_max_s": float(np.max(st)),
         "failed_solves": int((~counted["success"].astype(bool)).sum()),
         "fallbacks": int(counted["fallback"].astype(bool).sum()),
+        "unauthenticated_input_steps": unauth,
         **applied_kpis(tabs.get(APPLIED), int(counted["step"].iloc[0])),
     }
+
+
+def _unauthenticated_steps(diag) -> int:
+    """Steps the MPC answered with its fallback because no authenticated NARX state came for them
+    (only forged / replayed ones: sfc_contract.loop_auth.NO_AUTHENTICATED_STATE), warm-up included."""
+    from sfc_contract.loop_auth import NO_AUTHENTICATED_STATE
+
+    if "fallback_reason" not in diag:
+        return 0
+    return int(diag["fallback_reason"].astype(str).str.startswith(NO_AUTHENTICATED_STATE).sum())
 
 
 def bag_kpis(bag) -> dict:

@@ -171,7 +171,8 @@ def closed_loop_graph(scenario: Scenario, model_kind: str, *, model_path: str = 
         "plant": plant,
     }
     for role, ring in dict(authority_keyrings or {}).items():
-        if role in ("plant", "estimator", "mpc") and role in values:
+        role = controller if role == "mpc" else role        # the open-loop node takes the MPC's ring
+        if role in ("plant", "estimator", controller) and role in values:
             values[role]["authority_keyring_file"] = ring
     wanted = {"bridge": live, "recorder": record}
     nodes = tuple(node_spec(role, values[role], files.get(role))

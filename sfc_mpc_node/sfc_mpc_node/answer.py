@@ -120,6 +120,18 @@ class StateAnswerer:
         if st is None:
             dec.fallback_reason = "malformed NarxState"
         self.n_solves += 1
+        return self._answer(step, dec, warnings)
+
+    def answer_missing(self, key: Hashable, step: int, reason: str) -> Answer:
+        """The answer of a step for which no state can be used (nothing authenticated arrived,
+        docs/authority.md): the controller's fallback (the last good plan's next input, else the
+        safe input) marked fallback with ``reason``; nothing is solved."""
+        self.answered = key
+        dec = self.ctrl.step(None, step=step)
+        dec.fallback_reason = str(reason)
+        return self._answer(step, dec, [])
+
+    def _answer(self, step: int, dec, warnings: List[str]) -> Answer:
         q = self.ctrl.clip(dec.q_m3s)          # clip again: never out of bounds, never NaN
         flows = dict(zip(DECISION_NAMES, map(float, q)))              # by name: no index order
         q_pm, q_air, q_tm = (flows[n] for n in WIRE_FLOW_NAMES)

@@ -36,20 +36,16 @@ try:
     from sfc_contract import loop_auth as la
     from sfc_interfaces.msg import FeedCondition, FlowSetpoint, MpcDiagnostics, NarxState
     from sfc_mpc_node.answer import StateAnswerer
+    from sfc_mpc_node.inputs import controller_inputs
     from sfc_mpc_node.mpc import MpcConfig
     from sfc_mpc_node.node_config import MpcNodeConfig
     from sfc_ros import topics
     from sfc_ros.authority import setpoint_signer, sign_setpoint
-    from sfc_ros.input_auth import NodeAuth
     from sfc_ros.params import declare_config
     from sfc_ros.run import run_node
 except KeyboardInterrupt:  # pragma: no cover - timing dependent
     quiet_exit()
 
-# keep every sample: forged states / feeds from another writer are refused after verification and
-# must not evict the producer's from the reader's history (docs/authority.md)
-QOS_STATE = topics.volatile_keep_all()
-QOS_LATCHED = topics.latched_keep_all()
 # publishers keep more: a recorder stalled by a flood on /sfc/setpoint can recover the backlog
 QOS_SETPOINT_PUB = topics.latched(topics.LATCHED_PUBLISH_DEPTH)
 QOS_DIAG_PUB = topics.volatile(topics.PUBLISH_DEPTH)
@@ -79,15 +75,17 @@ class MpcNode(Node):
         # producer authentication (docs/authority.md): the estimator's state and the plant's feed are
         # verified before use (a refused state is not answered: as if it had not arrived), the
         # diagnostics are signed with the node's own key
-        nc = self.node_cfg
-        self.auth = NodeAuth(self, nc.authority_keyring_file, la.MPC_ID,
-                             trusted={la.NARX_STATE: (TOPIC_STATE, nc.authority_estimator_id),
-                                      la.FEED: (TOPIC_FEED, nc.authority_plant_id)})
-        # (the subscriptions verify: the callbacks see only what the estimator / the plant signed;
-        # the states queued at a wake-up come as one list)
-        self._state_sub = self.auth.subscribe(NarxState, TOPIC_STATE, self._on_states, QOS_STATE,
-                                              kind=la.NARX_STATE, batch=True)
-        self.auth.subscribe(FeedCondition, TOPIC_FEED, self._on_feed, QOS_LATCHED, kind=la.FEED)
+        # (sfc_mpc_node.inputs, shared with open_loop_node: the callbacks see only what the
+        # estimator / the plant signed; the states of one take come as one list)
+        self.auth, self._state_sub = controller_inputs(self, self.node_cfg, self._on_states, self._on_feed)
+        # nothing valid: a step whose authenticated feed came, with forged / replayed states refused
+        # but no authenticated state for it within state_wait_timeout_s, is answered with the
+        # fallback (the step and stamp are the plant's feed's, never a refused sample's)
+        self._waiting = None            # (step, stamp, steady time) of the newest authenticated feed
+        self._answered_step = -1        # the highest step answered (a state or a fallback)
+        self._answered_step_was_fallback = False
+        self._refused_at_answer = 0     # refused states (alarm categories) when it was answered
+        self._missing_timer = self.create_timer(0.1, self._check_missing, clock=self.auth.steady_clock)
         self.get_logger().info(
             f"mpc ready: {self.kind} model {self.node_cfg.artifact_path()}, {self.mpc.n_branches} "
             f"scenario(s), horizon {self.cfg.horizon}, {self.mpc.n_variables} variables, solver "
@@ -101,6 +99,32 @@ class MpcNode(Node):
     # ------------------------------------------------------------------------------------------
     def _on_feed(self, msg: FeedCondition):
         self.answerer.on_feed(msg.w_cryst)
+        if int(msg.step) > self._answered_step:
+            self._waiting = (int(msg.step), msg.header.stamp, time.monotonic())
+
+    def _refused_states(self) -> int:
+        v = self.auth.verifier
+        if v is None:
+            return 0
+        return sum(n for (kind, cat), n in v.refused.items() if kind == la.NARX_STATE and cat in la.ALARM_CATEGORIES)
+
+    def _check_missing(self):
+        """Answer the waited-for step with the fallback when nothing valid came for it (above)."""
+        if self._waiting is None:
+            return
+        step, stamp, since = self._waiting
+        if step <= self._answered_step:
+            self._waiting = None
+            return
+        refused = self._refused_states() - self._refused_at_answer
+        if refused <= 0 or time.monotonic() - since < self.node_cfg.state_wait_timeout_s:
+            return
+        self._waiting = None
+        reason = (f"{la.NO_AUTHENTICATED_STATE} for step {step} within {self.node_cfg.state_wait_timeout_s:g} s "
+                  f"({refused} forged / replayed refused)")
+        ans = self.answerer.answer_missing(("missing", step), step, reason)
+        self._answered(step)
+        self._publish(stamp, ans)
 
     @staticmethod
     def _key(msg: NarxState):
@@ -116,26 +140,36 @@ class MpcNode(Node):
         if chosen is None:
             return
         msg = queued[chosen]
+        if int(msg.step) <= self._answered_step and self._answered_step_was_fallback:
+            self.get_logger().warn(f"NarxState of step {msg.step} after its fallback answer: not answered again")
+            return
         ans = self.answerer.answer(self._key(msg), step=msg.step, y_history=msg.y_history,
                                    u_history=msg.u_history, w_cryst=msg.w_cryst,
                                    output_names=msg.output_names, input_names=msg.input_names,
                                    lag=msg.lag, valid=msg.valid, reason=msg.reason)
-        self._publish(msg, ans)
+        self._answered(int(msg.step), fallback=False)
+        self._publish(msg.header.stamp, ans)
 
-    def _publish(self, msg: NarxState, ans):
+    def _answered(self, step: int, fallback: bool = True) -> None:
+        if step >= self._answered_step:
+            self._answered_step = step
+            self._answered_step_was_fallback = fallback
+        self._refused_at_answer = self._refused_states()
+
+    def _publish(self, stamp, ans):
         sp = FlowSetpoint()
-        sp.header.stamp = msg.header.stamp
+        sp.header.stamp = stamp
         sp.header.frame_id = "sfc_mpc"
         sp.step = int(ans.step)
         sp.q_pm_m3s, sp.q_air_m3s, sp.q_tm_m3s = ans.q_pm_m3s, ans.q_air_m3s, ans.q_tm_m3s
         sp.source = FlowSetpoint.SOURCE_FALLBACK if ans.source == "fallback" else FlowSetpoint.SOURCE_MPC
         self.pub_sp.publish(sign_setpoint(sp, self.signer))
         dm = MpcDiagnostics()
-        dm.header.stamp = msg.header.stamp
+        dm.header.stamp = stamp
         dm.header.frame_id = "sfc_mpc"
         for name, value in ans.diagnostics.items():
             setattr(dm, name, value)
-        self.auth.stamp_s = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        self.auth.stamp_s = stamp.sec + stamp.nanosec * 1e-9
         self.pub_diag.publish(self.auth.sign(la.MPC_DIAGNOSTICS, dm))
         if ans.warning:
             self.get_logger().warn(ans.warning)

@@ -41,6 +41,10 @@ class MpcNodeConfig:
         "before use. '' = unverified (development)")
     authority_estimator_id: str = param("sfc_estimator", "the signer id of the only producer of the NARX state")
     authority_plant_id: str = param("sfc_plant", "the signer id of the only producer of the feed")
+    state_wait_timeout_s: float = param(
+        4.0, "wall seconds after the plant's authenticated feed of a step without an authenticated NARX "
+        "state for it, while forged / replayed states were refused, before the step is answered with the "
+        "fallback (docs/authority.md); keep it below the plant's lockstep timeout", lo=0.1, hi=3600.0)
 
     def __post_init__(self):
         problems = [p for p in (check_value(s, getattr(self, s.name)) for s in param_specs(type(self))) if p]

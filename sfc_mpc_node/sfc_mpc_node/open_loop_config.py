@@ -36,6 +36,11 @@ class OpenLoopNodeConfig:
     authority_key_file: str = param(
         "", "the deployment's command authority key file (docs/authority.md): every setpoint is signed with "
         "it under the node's name (sfc_open_loop); '' = unsigned (a plant with authority on refuses them)")
+    authority_keyring_file: str = param(
+        "", "key ring (sfc_contract.loop_auth, mode 0600; docs/authority.md): the estimator's and the plant's "
+        "keys verify the NARX state and the feed before use (as mpc_node). '' = unverified (development)")
+    authority_estimator_id: str = param("sfc_estimator", "the signer id of the only producer of the NARX state")
+    authority_plant_id: str = param("sfc_plant", "the signer id of the only producer of the feed")
 
     def __post_init__(self):
         problems = [p for p in (check_value(s, getattr(self, s.name)) for s in param_specs(type(self))) if p]

@@ -3,8 +3,11 @@ sfc_mpc_node.mpc.open_loop; no torch on its path).
 
 It takes mpc_node's place in the graph, on the same topics:
 
-Subscribes  /sfc/estimator/narx_state  NarxState      reliable, depth 10 (volatile)
-            /sfc/plant/feed            FeedCondition  reliable, transient local
+Subscribes  /sfc/estimator/narx_state  NarxState      reliable, keep all (volatile)
+            /sfc/plant/feed            FeedCondition  reliable, transient local, keep all
+                                                      (both verified before use with
+                                                      authority_keyring_file, as mpc_node's:
+                                                      sfc_mpc_node.inputs)
 Publishes   /sfc/setpoint              FlowSetpoint   reliable, transient local, depth 10
                                                       (header.stamp = the NarxState stamp,
                                                       step = its step, source mpc | fallback;
@@ -22,7 +25,8 @@ plan's predicted d90 from that step on (horizon = the plan's remaining steps).  
 
 Parameters: every field of ``MpcConfig`` (its ``horizon`` and ``deadline_s`` are replaced by
 ``plan_steps`` and ``plan_deadline_s``) and of ``OpenLoopNodeConfig`` (sfc_mpc_node.open_loop_config:
-model_kind, model_path, w_cryst_source, plan_steps, plan_deadline_s, authority_key_file);
+model_kind, model_path, w_cryst_source, plan_steps, plan_deadline_s, authority_key_file,
+authority_keyring_file, authority_estimator_id, authority_plant_id);
 sfc_bringup/config/open_loop.yaml lists them at their defaults. use_sim_time defaults to true.
 """
 from __future__ import annotations
@@ -42,6 +46,7 @@ try:
     from sfc_contract.units import m3s_to_ml_min
     from sfc_interfaces.msg import FeedCondition, FlowSetpoint, MpcDiagnostics, NarxState
     from sfc_mpc_node.answer import narx_state
+    from sfc_mpc_node.inputs import controller_inputs
     from sfc_mpc_node.mpc import MpcConfig, MultiStageMpc
     from sfc_mpc_node.mpc.open_loop import OpenLoopController
     from sfc_mpc_node.mpc_node import _sim_time_given
@@ -92,8 +97,9 @@ class OpenLoopNode(Node):
         self.feed_w = None
         self.pub_sp = self.create_publisher(FlowSetpoint, topics.SETPOINT, QOS_LATCHED)
         self.pub_diag = self.create_publisher(MpcDiagnostics, topics.MPC_DIAGNOSTICS, QOS_STATE)
-        self.create_subscription(NarxState, topics.NARX_STATE, self._on_state, QOS_STATE)
-        self.create_subscription(FeedCondition, topics.FEED, self._on_feed, QOS_LATCHED)
+        # the state and the feed verified before use, as mpc_node's (sfc_mpc_node.inputs; docs/authority.md)
+        self.auth, _ = controller_inputs(self, self.node_cfg, self._on_state, self._on_feed, own_id=None,
+                                         batch=False)
         self.get_logger().info(
             f"open loop ready: {kind} model {path}, {self.mpc.n_branches} scenario(s), plan of "
             f"{self.cfg.horizon} steps, {self.mpc.n_variables} variables, objective {self.cfg.objective}, "
