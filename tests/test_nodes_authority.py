@@ -19,6 +19,12 @@ from sfc_ros.launcher import Graph
 pytestmark = pytest.mark.ros
 
 ML = 1e-6 / 60.0
+#: the floods' offered rates [msg/s]: a rate the plant refuses with room to spare on a shared 2-core
+#: machine (default suite), and 5000 msg/s (slow: whether a Python consumer refuses 5000 forged samples
+#: a second depends on its share of the CPU; at load 13-14 the plant got ~0.36 core and refused ~3000/s,
+#: its reader filled, the controller's answer waited for a heartbeat and a step was missed -- a capacity,
+#: measured by `sfc bench` as flood_misses, not a behaviour; make test-all runs it)
+FLOOD_RATES = [1500, pytest.param(5000, marks=pytest.mark.slow, id="5000")]
 SEED = 11
 #: the topics the checks read (the flood on /sfc/setpoint is not recorded: the plant's view is what counts)
 RECORDED = ["/sfc/plant/applied_setpoint", "/sfc/plant/outlet", "/diagnostics", "/sfc/mpc/diagnostics",
@@ -99,12 +105,10 @@ def finish(graph, plant, rec, timeout):
 
 
 # ----------------------------------------------------------------------------------------- tests
-# slow: a 5000 msg/s flood on 2 cores with every loop message verified (issue 18's open flood target);
-# it ran beside the loop's own nodes and missed steps in the full suite -- make test-all runs it
-@pytest.mark.slow
-def test_rogue_at_5000_per_s_applies_nothing_the_mpc_commands_every_step(ros_available, ros_domain, tmp_path,
-                                                                          key_file):
-    """The real MPC (shipped NN) commands; a rogue at 5000 msg/s answers the very step the plant waits
+@pytest.mark.parametrize("rate", FLOOD_RATES)
+def test_rogue_flood_applies_nothing_the_mpc_commands_every_step(ros_available, ros_domain, tmp_path,
+                                                                 key_file, rate):
+    """The real MPC (shipped NN) commands; a rogue at ``rate`` msg/s answers the very step the plant waits
     for with valid flows, source mpc and controller_id sfc_mpc_node, without the key. Nothing of it is
     applied, every step is the MPC's, the run's KPIs say so, the alarm names the rogue."""
     from sfc_cli.kpi import applied_warnings, bag_kpis
@@ -119,7 +123,7 @@ def test_rogue_at_5000_per_s_applies_nothing_the_mpc_commands_every_step(ros_ava
         graph.start("mpc", "sfc_mpc_node", "mpc_node",
                     dict(scenario.mpc_parameters(), use_sim_time=True, model_kind="nn", authority_key_file=key_file),
                     params_files=[str(bringup_file("config", "mpc.yaml"))])
-        rogue = start_rogue(graph, "--rate-hz", "5000", "--duration-s", "60", "--kind", "valid")
+        rogue = start_rogue(graph, "--rate-hz", str(rate), "--duration-s", "60", "--kind", "valid")
         plant = graph.start("plant", "sfc_plant", "plant_node",
                             dict(scenario.plant_parameters(), startup_min_outlet_subscribers=2,
                                  startup_min_setpoint_publishers=1, startup_timeout_s=120.0,
@@ -128,7 +132,7 @@ def test_rogue_at_5000_per_s_applies_nothing_the_mpc_commands_every_step(ros_ava
                             params_files=[str(bringup_file("config", "plant.yaml"))])
         text = finish(graph, plant, rec, timeout=150)
         rep = rogue_report(rogue)
-    assert rep["published"] > 10_000, rep      # it really flooded (a count: the rate is the machine's)
+    assert rep["published"] > 2 * rate, rep      # it really flooded (a count: the rate is the machine's)
     assert rep["outlets_seen"] > 20                                            # and followed the steps
     kpis = bag_kpis(str(bag))
     assert kpis["applied_mpc_share"] == 1.0 and kpis["applied_steps"] >= 29, kpis
@@ -146,18 +150,16 @@ def test_rogue_at_5000_per_s_applies_nothing_the_mpc_commands_every_step(ros_ava
         assert a.controller_id == "sfc_mpc_node" and a.q_tm_m3s != 900 * ML
     reports = authority_reports(bag)
     counts = window_counts(reports)
-    assert counts.get("bad_tag", 0) > 5000 and set(counts) <= {"bad_tag", "not_started"}, counts
+    assert counts.get("bad_tag", 0) > rate and set(counts) <= {"bad_tag", "not_started"}, counts
     alarms = [(msg, kv) for level, msg, kv in reports if level == 2]
     assert alarms and all("/sfc_rogue" in kv["unauthorized_publishers"] for _, kv in alarms)
     assert "ALARM: not the controller on /sfc/setpoint: /sfc_rogue" in alarms[0][0]
     assert "misses 0" in text and "unauthorized publisher(s) on /sfc/setpoint: /sfc_rogue" in text
 
 
-# slow: a 5000 msg/s flood on 2 cores with every loop message verified (issue 18's open flood target);
-# it ran beside the loop's own nodes and missed steps in the full suite -- make test-all runs it
-@pytest.mark.slow
-def test_rogue_at_5000_per_s_is_refused_the_responder_commands_every_step(ros_available, ros_domain, tmp_path,
-                                                                         steady_file, key_file):
+@pytest.mark.parametrize("rate", FLOOD_RATES)
+def test_rogue_flood_is_refused_the_responder_commands_every_step(ros_available, ros_domain, tmp_path,
+                                                                 steady_file, key_file, rate):
     """The same with the instant responder as the authorized controller (signing with the key)."""
     from sfc_cli.kpi import bag_kpis
 
@@ -168,13 +170,13 @@ def test_rogue_at_5000_per_s_is_refused_the_responder_commands_every_step(ros_av
         graph.start("estimator", "sfc_estimator", "estimator_node", {"use_sim_time": True})
         graph.start("responder", "sfc_testing", "responder",
                     {"trigger": "narx_state", "source": "mpc", "use_sim_time": True, "authority_key_file": key_file})
-        rogue = start_rogue(graph, "--rate-hz", "5000", "--duration-s", "30", "--kind", "valid",
+        rogue = start_rogue(graph, "--rate-hz", str(rate), "--duration-s", "30", "--kind", "valid",
                             "--controller-id", "sfc_responder")
         time.sleep(1.0)
         plant = start_plant(graph, steady_file, key_file, "sfc_responder", n, startup_min_outlet_subscribers=2)
         text = finish(graph, plant, rec, timeout=60)
         rep = rogue_report(rogue)
-    assert rep["published"] > 5000, rep
+    assert rep["published"] > rate, rep
     applied = applied_of(bag)
     assert [a.step for a in applied] == list(range(n))
     assert all(a.controller_id == "sfc_responder" and a.q_tm_m3s == 600 * ML and not a.held for a in applied)
@@ -182,16 +184,14 @@ def test_rogue_at_5000_per_s_is_refused_the_responder_commands_every_step(ros_av
     assert kpis == {}
     assert "misses 0" in text
     counts = window_counts(authority_reports(bag))
-    assert counts.get("bad_tag", 0) > 1000, counts
+    assert counts.get("bad_tag", 0) > rate / 5, counts
 
 
-# slow: a 5000 msg/s flood on 2 cores with every loop message verified (issue 18's open flood target);
-# it ran beside the loop's own nodes and missed steps in the full suite -- make test-all runs it
-@pytest.mark.slow
+@pytest.mark.parametrize("rate", FLOOD_RATES)
 def test_invalid_flood_nan_and_100kB_strings_loses_no_authorized_answer(ros_available, ros_domain, tmp_path,
-                                                                         steady_file, key_file):
-    """4800 msg/s of NaN setpoints and setpoints with a 100 kB source: every step is the responder's,
-    none missed; the refusals are counted per reason; nothing of the 100 kB strings reaches a log line
+                                                                         steady_file, key_file, rate):
+    """``rate`` msg/s (the 5000 one: 4800) of NaN setpoints and setpoints with a 100 kB source: every
+    step is the responder's, none missed; the refusals are counted per reason; nothing of the 100 kB strings reaches a log line
     or a diagnostics value, and the plant logs a bounded amount."""
     n = 200
     bag = tmp_path / "bag"
@@ -200,13 +200,13 @@ def test_invalid_flood_nan_and_100kB_strings_loses_no_authorized_answer(ros_avai
         graph.start("estimator", "sfc_estimator", "estimator_node", {"use_sim_time": True})
         graph.start("responder", "sfc_testing", "responder",
                     {"trigger": "narx_state", "source": "mpc", "use_sim_time": True, "authority_key_file": key_file})
-        rogue = start_rogue(graph, "--rate-hz", "4800", "--duration-s", "30", "--kind", "mixed",
+        rogue = start_rogue(graph, "--rate-hz", str(min(rate, 4800)), "--duration-s", "30", "--kind", "mixed",
                             "--controller-id", "sfc_responder", "--string-chars", "100000")
         time.sleep(1.0)
         plant = start_plant(graph, steady_file, key_file, "sfc_responder", n)
         text = finish(graph, plant, rec, timeout=60)
         rep = rogue_report(rogue)
-    assert rep["by_kind"].get("huge", 0) > 1000 and rep["by_kind"].get("nan", 0) > 1000, rep
+    assert rep["by_kind"].get("huge", 0) > rate / 5 and rep["by_kind"].get("nan", 0) > rate / 5, rep
     applied = applied_of(bag)
     assert [a.step for a in applied] == list(range(n))
     bad = [(a.step, a.source, a.controller_id, a.held) for a in applied
@@ -214,7 +214,7 @@ def test_invalid_flood_nan_and_100kB_strings_loses_no_authorized_answer(ros_avai
     assert not bad and "misses 0" in text, (bad, text[-3000:])
     reports = authority_reports(bag)
     counts = window_counts(reports)
-    assert counts.get("oversized_field", 0) > 500 and counts.get("bad_tag", 0) > 500, counts
+    assert counts.get("oversized_field", 0) > rate / 10 and counts.get("bad_tag", 0) > rate / 10, counts
     assert any(level == 2 for level, _, _ in reports)                    # the alarm
     for _, msg, kv in reports:
         assert "xxxxxxxxxx" not in msg and all("xxxxxxxxxx" not in v for v in kv.values())

@@ -12,6 +12,12 @@ FIGURES = {"lockstep_signed_steps_per_10s", "flood_lockstep_steps_per_10s", "flo
            "flood_inputs_lockstep_ratio", "flood_inputs_rogue_msgs_per_s", "loop_auth_sign_us",
            "loop_auth_verify_us"}
 
+#: offered flood rates [msg/s]: one the consumers refuse with room to spare on a shared 2-core machine
+#: (default suite) and the benchmark's 5000 (slow: refusing 5000 forged samples a second in Python
+#: depends on the consumer's CPU share -- at load 13-14 a reader filled and a step was missed; a
+#: capacity, which the benchmark reports as flood_misses)
+FLOOD_RATES = [1500, pytest.param(5000, marks=pytest.mark.slow, id="5000")]
+
 
 @pytest.mark.slow
 def test_bench_authority_reports_its_figures(ros_available):
@@ -25,28 +31,24 @@ def test_bench_authority_reports_its_figures(ros_available):
         assert unit
 
 
-# slow: a 5000 msg/s flood on 2 cores with every loop message verified (issue 18's open flood target);
-# it ran beside the loop's own nodes and missed steps in the full suite -- make test-all runs it
-@pytest.mark.slow
-def test_flooded_signed_lockstep_completes_every_step(ros_available, ros_domain):
+@pytest.mark.parametrize("rate", FLOOD_RATES)
+def test_flooded_signed_lockstep_completes_every_step(ros_available, ros_domain, rate):
     """The benchmark's flooded loop itself: every step answered by the signing responder, the
     rogue's setpoints refused, none applied."""
     from sfc_cli import bench_authority
 
-    r = bench_authority.measure(30, rogue="valid", domain_id=ros_domain)
+    r = bench_authority.measure(30, rogue="valid", domain_id=ros_domain, rate_hz=rate)
     assert r["steps"] == 30 and r["misses"] == 0 and r["refused"] > 0, r
     assert r["rogue"]["published"] > 0 and r["rogue"]["subscribers"] >= 1, r["rogue"]
 
 
-# slow: a 5000 msg/s flood on 2 cores with every loop message verified (issue 18's open flood target);
-# it ran beside the loop's own nodes and missed steps in the full suite -- make test-all runs it
-@pytest.mark.slow
-def test_input_flooded_all_signed_lockstep_completes_every_step(ros_available, ros_domain):
+@pytest.mark.parametrize("rate", FLOOD_RATES)
+def test_input_flooded_all_signed_lockstep_completes_every_step(ros_available, ros_domain, rate):
     """The benchmark's input-flooded loop: every loop message signed and verified, forged outlet and
     state samples from two rogues; every step answered, none missed."""
     from sfc_cli import bench_authority
 
-    r = bench_authority.measure(30, input_flood=True, domain_id=ros_domain)
+    r = bench_authority.measure(30, input_flood=True, domain_id=ros_domain, rate_hz=rate)
     assert r["steps"] == 30 and r["misses"] == 0, r
     assert r["rogue"]["rate_hz_achieved"] > 0, r["rogue"]
 

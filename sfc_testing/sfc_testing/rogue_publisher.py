@@ -114,10 +114,16 @@ def main(argv=None) -> int:
     os._exit(rc)
 
 
+#: markers put into a template setpoint to find where its sequence and auth_tag are serialized
+_MARK_SEQ = 0x5EED_0F_A11CE_0F18
+_MARK_TAG = bytes(range(0xA0, 0xC0))
+
+
 def _run(node, a, report: dict) -> int:
     import numpy as np
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import serialize_message
 
     from sfc_contract import authority as au
     from sfc_contract.topics import OUTLET, SETPOINT
@@ -152,9 +158,29 @@ def _run(node, a, report: dict) -> int:
     msg = FlowSetpoint()
     msg.header.frame_id = "sfc_rogue"
     msg.controller_id = a.controller_id
-    no_tag = np.zeros(au.TAG_BYTES, dtype=np.uint8)
+    no_tag = bytes(au.TAG_BYTES)
     valid_q = (20 * ML_MIN, 20 * ML_MIN, a.q_tm_ml_min * ML_MIN)
     nan_q = (math.nan, math.nan, math.nan)
+    templates: dict = {}        # (kind, step, sec, nanosec) -> (serialized setpoint, sequence offset, byte order)
+
+    def template(kind):
+        """The serialized setpoint of ``kind`` for the current step (built and serialized once per step
+        and kind; per message only its sequence and auth_tag are written: a faster rogue on a loaded
+        machine, the victims measured rather than the rogue's own serialization)."""
+        k = (kind, msg.step, msg.header.stamp.sec, msg.header.stamp.nanosec)
+        got = templates.get(k)
+        if got is None:
+            msg.q_pm_m3s, msg.q_air_m3s, msg.q_tm_m3s = nan_q if kind == "nan" else valid_q
+            msg.source = huge if kind == "huge" else a.source
+            msg.sequence, msg.auth_tag = _MARK_SEQ, np.frombuffer(_MARK_TAG, dtype=np.uint8)
+            raw = serialize_message(msg)
+            order = "<" if raw[1] == 1 else ">"
+            at = raw.find(struct.pack(order + "Q", _MARK_SEQ) + _MARK_TAG)
+            if len(templates) > 64:
+                templates.clear()
+            got = templates[k] = (raw, at, order + "Q")
+        return got
+
     t0 = time.monotonic()
     next_spin = t0
     i = 0
@@ -178,18 +204,20 @@ def _run(node, a, report: dict) -> int:
                 msg.step = i % 2**32
             else:
                 msg.step = a.step
-            msg.q_pm_m3s, msg.q_air_m3s, msg.q_tm_m3s = nan_q if kind == "nan" else valid_q
-            msg.source = huge if kind == "huge" else a.source
-            if signer is not None:
+            if signer is not None:          # signed for real: built and serialized per message
+                msg.q_pm_m3s, msg.q_air_m3s, msg.q_tm_m3s = nan_q if kind == "nan" else valid_q
+                msg.source = huge if kind == "huge" else a.source
                 s = signer.sign(msg.step, au.stamp_ns(msg.header.stamp.sec, msg.header.stamp.nanosec),
                                 msg.q_pm_m3s, msg.q_air_m3s, msg.q_tm_m3s, msg.source)
                 msg.sequence = s.sequence
                 msg.auth_tag = np.frombuffer(s.auth_tag, dtype=np.uint8)
+                pub.publish(msg)
             else:
-                msg.sequence = i + 1
-                msg.auth_tag = rng.integers(0, 256, au.TAG_BYTES, dtype=np.uint8) if a.tag == "random" \
-                    else no_tag
-            pub.publish(msg)
+                raw, at, fmt = template(kind)
+                buf = bytearray(raw)
+                struct.pack_into(fmt, buf, at, i + 1)
+                buf[at + 8:at + 8 + au.TAG_BYTES] = rng.bytes(au.TAG_BYTES) if a.tag == "random" else no_tag
+                pub.publish(bytes(buf))
             i += 1
             by_kind[kind] = by_kind.get(kind, 0) + 1
     finally:
