@@ -191,8 +191,8 @@ def test_rogue_flood_is_refused_the_responder_commands_every_step(ros_available,
 def test_invalid_flood_nan_and_100kB_strings_loses_no_authorized_answer(ros_available, ros_domain, tmp_path,
                                                                          steady_file, key_file, rate):
     """``rate`` msg/s (the 5000 one: 4800) of NaN setpoints and setpoints with a 100 kB source: every
-    step is the responder's, none missed; the refusals are counted per reason; nothing of the 100 kB strings reaches a log line
-    or a diagnostics value, and the plant logs a bounded amount."""
+    step is the responder's, none missed; the refusals are counted per reason; nothing of the 100 kB
+    strings reaches a log line or a diagnostics value, and the plant logs a bounded amount."""
     n = 200
     bag = tmp_path / "bag"
     with Graph(ros_domain, str(tmp_path / "logs")) as graph:
