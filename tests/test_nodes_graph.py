@@ -429,7 +429,8 @@ def test_estimator_state_matches_recorded_topics(ros_available, graph, steady_fi
     pr.record("/sfc/plant/outlet", OutletMeasurement, qos(),
               cb=lambda m: pub.publish(setpoint(m.step, m.header.stamp, flows(m.step))))
     pr.record("/sfc/estimator/narx_state", NarxState, qos())
-    e = estimator(graph)
+    # what is checked is the state's assembly, not the wait: a budget no load can exhaust
+    e = estimator(graph, input_wait_timeout_s=60.0)
     try:
         pr.wait_publishers("/sfc/estimator/narx_state")
         # an integer in a float list ([150]) reaches the plant as a number, as from a YAML file

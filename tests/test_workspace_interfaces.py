@@ -61,6 +61,15 @@ def _start(args, domain):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+def _ready(proc) -> bool:
+    """Read the process's output up to its READY line. Fast DDS may print a log line first (e.g. a
+    shared-memory port it could not lock, after which it uses UDP): skip those."""
+    for line in proc.stdout:
+        if line.strip() == "READY":
+            return True
+    return False
+
+
 def test_every_message_crosses_processes_and_other_domain_receives_nothing(ros_available, ros_domain):
     """One publisher process per type on the test's domain; subscribers there get all, a subscriber
     on another (allocated) domain none."""
@@ -71,7 +80,7 @@ def test_every_message_crosses_processes_and_other_domain_receives_nothing(ros_a
         subs = {t: _start(["sub", t, str(n), "25"], domain) for t in MESSAGE_TYPES}
         outsider = _start(["sub", "OutletMeasurement", "1", "8"], other)
         for proc in [*subs.values(), outsider]:
-            assert proc.stdout.readline().strip() == "READY"
+            assert _ready(proc), proc.stderr.read() if proc.poll() is not None else "no READY line"
         pubs = [_start(["pub", t, str(n)], domain) for t in MESSAGE_TYPES]
         for pub in pubs:
             pub.wait(timeout=60)
