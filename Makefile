@@ -26,7 +26,7 @@ ros2cli: setup    ## the real ROS 2 command line / launch for the tests, into .r
 lint: setup       ## ruff over the whole repository (ruff.toml)
 	$(ENV) ruff check .
 
-test: setup lint ros2cli  ## lint, then the default test suite (fast; < 15 min on 2 cores)
+test: setup lint ros2cli  ## lint, then the default test suite (~18 min on 2 cores)
 	$(PYTEST) -q
 
 test-all: setup ros2cli  ## every test, the slow ones included
