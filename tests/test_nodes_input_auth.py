@@ -43,11 +43,14 @@ def run_loop(tmp_path, domain, name, rogue_args=()):
         rec = graph.start("recorder", "sfc_bags", "recorder_node",
                           {"output_dir": str(bag), "topics": RECORDED, "flush_interval_s": 0.2})
         graph.start("estimator", "sfc_estimator", "estimator_node",
-                    {"use_sim_time": True, "authority_keyring_file": rings["estimator"]},
+                    # the runs are compared bit for bit: no wall-clock budget may decide anything (at
+                    # load 10-18 a solve past the MPC's 5 s deadline answered with its fallback)
+                    {"use_sim_time": True, "authority_keyring_file": rings["estimator"],
+                     "input_wait_timeout_s": 120.0},
                     params_files=[str(bringup_file("config", "estimator.yaml"))])
         graph.start("mpc", "sfc_mpc_node", "mpc_node",
                     dict(scenario.mpc_parameters(), use_sim_time=True, model_kind="nn", authority_key_file=key,
-                         authority_keyring_file=rings["mpc"]),
+                         authority_keyring_file=rings["mpc"], deadline_s=120.0),
                     params_files=[str(bringup_file("config", "mpc.yaml"))])
         rogue = None
         if rogue_args:
@@ -59,10 +62,10 @@ def run_loop(tmp_path, domain, name, rogue_args=()):
                                  startup_outlet_subscriber_nodes="sfc_estimator,sfc_recorder",
                                  startup_diagnostics_subscriber_nodes="sfc_recorder",
                                  startup_min_setpoint_publishers=1, startup_timeout_s=120.0,
-                                 startup_settle_s=1.0, exit_linger_s=1.5, lockstep_timeout_s=20.0,
+                                 startup_settle_s=1.0, exit_linger_s=1.5, lockstep_timeout_s=300.0,
                                  authority_key_file=key, authority_keyring_file=rings["plant"]),
                             params_files=[str(bringup_file("config", "plant.yaml"))])
-        plant.wait(timeout=240)
+        plant.wait(timeout=900)
         text = stop_clean(plant)
         report = None
         if rogue is not None:
