@@ -50,7 +50,7 @@ def run_loop(tmp_path, domain, name, rogue_args=()):
                     params_files=[str(bringup_file("config", "estimator.yaml"))])
         graph.start("mpc", "sfc_mpc_node", "mpc_node",
                     dict(scenario.mpc_parameters(), use_sim_time=True, model_kind="nn", authority_key_file=key,
-                         authority_keyring_file=rings["mpc"], deadline_s=120.0),
+                         authority_keyring_file=rings["mpc"], deadline_s=120.0, state_wait_timeout_s=120.0),
                     params_files=[str(bringup_file("config", "mpc.yaml"))])
         rogue = None
         if rogue_args:

@@ -16,7 +16,7 @@ sfc_mpc_node:
     authority_keyring_file: ""              # own key + the estimator's and plant's (docs/authority.md); '' = unverified
     authority_estimator_id: sfc_estimator   # the only producer of the NARX state
     authority_plant_id: sfc_plant           # the only producer of the feed
-    state_wait_timeout_s: 4.0               # fallback for a step whose only states were forged (docs/authority.md)
+    state_wait_timeout_s: 8.0               # fallback for a step whose only states were forged (docs/authority.md)
     # --- horizon and scenario tree
     horizon: 20                             # prediction horizon N [samples of 50 s] (1 .. 200)
     robust_horizon: 1                       # 1: branch once (3 scenarios for cqr / bll); 0: no branching

@@ -119,6 +119,13 @@ class MpcNode(Node):
         refused = self._refused_states() - self._refused_at_answer
         if refused <= 0 or time.monotonic() - since < self.node_cfg.state_wait_timeout_s:
             return
+        # the executor runs timers first: take what the readers hold before deciding (a genuine state
+        # queued behind a long solve is answered, not overtaken by the fallback)
+        self.auth.poll_inputs(budget_s=0.0)
+        if self._waiting is None or self._waiting[0] <= self._answered_step:
+            self._waiting = None
+            return
+        refused = self._refused_states() - self._refused_at_answer
         self._waiting = None
         reason = (f"{la.NO_AUTHENTICATED_STATE} for step {step} within {self.node_cfg.state_wait_timeout_s:g} s "
                   f"({refused} forged / replayed refused)")

@@ -42,7 +42,7 @@ class MpcNodeConfig:
     authority_estimator_id: str = param("sfc_estimator", "the signer id of the only producer of the NARX state")
     authority_plant_id: str = param("sfc_plant", "the signer id of the only producer of the feed")
     state_wait_timeout_s: float = param(
-        4.0, "wall seconds after the plant's authenticated feed of a step without an authenticated NARX "
+        8.0, "wall seconds after the plant's authenticated feed of a step without an authenticated NARX "
         "state for it, while forged / replayed states were refused, before the step is answered with the "
         "fallback (docs/authority.md); keep it below the plant's lockstep timeout", lo=0.1, hi=3600.0)
 
