@@ -62,6 +62,8 @@ def rogue_report(rogue) -> dict:
 def start_plant(graph, steady_file, key_file, controller, max_steps, **params):
     base = dict(initial_state=steady_file, seed=SEED, max_steps=max_steps, lockstep_timeout_s=5.0,
                 startup_min_outlet_subscribers=2, startup_min_setpoint_publishers=1, startup_settle_s=0.5,
+                # a rogue reading the outlet makes the count too: the recorder by name
+                startup_outlet_subscriber_nodes="sfc_recorder",
                 exit_linger_s=0.5, authority_key_file=key_file, authority_controller=controller)
     base.update(params)
     return graph.start("plant", "sfc_plant", "plant_node", base)
@@ -126,6 +128,7 @@ def test_rogue_flood_applies_nothing_the_mpc_commands_every_step(ros_available, 
         rogue = start_rogue(graph, "--rate-hz", str(rate), "--duration-s", "60", "--kind", "valid")
         plant = graph.start("plant", "sfc_plant", "plant_node",
                             dict(scenario.plant_parameters(), startup_min_outlet_subscribers=2,
+                                 startup_outlet_subscriber_nodes="sfc_estimator,sfc_recorder",
                                  startup_min_setpoint_publishers=1, startup_timeout_s=120.0,
                                  startup_settle_s=1.0, exit_linger_s=0.5, lockstep_timeout_s=10.0,
                                  authority_key_file=key_file),

@@ -53,6 +53,11 @@ PAPER_TABLE2 = {
 }
 
 
+def _nanmean(values: np.ndarray) -> float:
+    """The mean of the values that are not NaN; NaN (without numpy's warning) when none are."""
+    values = values[~np.isnan(values)]
+    return float(np.mean(values)) if values.size else float("nan")
+
 def _d90_limit(diag) -> float:
     from sfc_bags.analyze import D90_LIMIT_DEFAULT_M
 
@@ -152,7 +157,7 @@ def control_kpis(tabs: dict) -> dict:
         "warmup_steps": warmup,
         "warmup_source": source,
         "invalid_state_steps": 0 if valid is None else int((~valid[warmup:]).sum()),
-        "avg_stage_cost": float(np.nanmean(counted["stage_cost"].to_numpy(dtype=float))),
+        "avg_stage_cost": _nanmean(counted["stage_cost"].to_numpy(dtype=float)),
         "solve_time_mean_s": float(np.mean(st)),
         "solve_time_max_s": float(np.max(st)),
         "failed_solves": int((~counted["success"].astype(bool)).sum()),

@@ -76,7 +76,8 @@ class Browser:
                     target = next((t for t in json.load(r) if t["type"] == "page"), None)
             except OSError:
                 time.sleep(0.1)
-        self.ws = connect(target["webSocketDebuggerUrl"], max_size=None, open_timeout=10, close_timeout=2)
+        self.ws = connect(target["webSocketDebuggerUrl"], max_size=None, open_timeout=10, close_timeout=2,
+                          legacy=True)
         self.call("Runtime.enable")
         self.call("Page.enable")
         self.call("Emulation.setDeviceMetricsOverride", width=self.width, height=self.height,
