@@ -9,7 +9,7 @@ import signal
 import time
 
 import pytest
-from support.nodes import stop_clean
+from support.nodes import start_signed_plant, stop_clean
 
 from sfc_contract import loop_auth as la
 from sfc_contract.paths import bringup_file
@@ -56,15 +56,7 @@ def run_loop(tmp_path, domain, name, rogue_args=()):
         if rogue_args:
             rogue = graph.start("rogue", "sfc_testing", "rogue_publisher",
                                 args=["--duration-s", "300", "--wait-timeout-s", "120", *rogue_args])
-        plant = graph.start("plant", "sfc_plant", "plant_node",
-                            # the rogue subscribes to the outlet too: wait for the recorder by name
-                            dict(scenario.plant_parameters(), startup_min_outlet_subscribers=2,
-                                 startup_outlet_subscriber_nodes="sfc_estimator,sfc_recorder",
-                                 startup_diagnostics_subscriber_nodes="sfc_recorder",
-                                 startup_min_setpoint_publishers=1, startup_timeout_s=120.0,
-                                 startup_settle_s=1.0, exit_linger_s=1.5, lockstep_timeout_s=300.0,
-                                 authority_key_file=key, authority_keyring_file=rings["plant"]),
-                            params_files=[str(bringup_file("config", "plant.yaml"))])
+        plant = start_signed_plant(graph, scenario, key, rings["plant"], lockstep_timeout_s=300.0)
         plant.wait(timeout=900)
         text = stop_clean(plant)
         report = None

@@ -12,7 +12,7 @@ import signal
 import time
 
 import pytest
-from support.nodes import stop_clean
+from support.nodes import start_signed_plant, stop_clean
 
 from sfc_contract import loop_auth as la
 from sfc_contract.paths import bringup_file
@@ -54,15 +54,7 @@ def test_mpc_with_no_authenticated_state_answers_the_feeds_step_with_its_fallbac
         rogue = graph.start("rogue", "sfc_testing", "rogue_publisher", args=[
             "--topic", "narx_state", "--kind", "scaled", "--scale", "0.6", "--step-offset", "1000",
             "--rate-hz", "200", "--duration-s", "300", "--wait-timeout-s", "120"])
-        plant = graph.start("plant", "sfc_plant", "plant_node",
-                            # step 0 only once the recorder records the outlet and the MPC's diagnostics
-                            dict(scenario.plant_parameters(), startup_min_outlet_subscribers=2,
-                                 startup_outlet_subscriber_nodes="sfc_estimator,sfc_recorder",
-                                 startup_diagnostics_subscriber_nodes="sfc_recorder",
-                                 startup_min_setpoint_publishers=1, startup_timeout_s=120.0,
-                                 startup_settle_s=1.0, exit_linger_s=1.5, lockstep_timeout_s=30.0,
-                                 authority_key_file=key, authority_keyring_file=rings["plant"]),
-                            params_files=[str(bringup_file("config", "plant.yaml"))])
+        plant = start_signed_plant(graph, scenario, key, rings["plant"], lockstep_timeout_s=30.0)
         plant.wait(timeout=300)
         stop_clean(plant)
         rogue.stop(signal.SIGINT, timeout_s=10)
