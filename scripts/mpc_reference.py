@@ -3,6 +3,8 @@
 
     python scripts/mpc_reference.py record [--out FILE]     # today's optima -> FILE
     python scripts/mpc_reference.py check  [--ref FILE]     # re-solve, compare, exit 1 on a mismatch
+    python scripts/mpc_reference.py check --no-case-study --config '{"shooting": "chain"}'
+                                                            # the same for a non-default MpcConfig
 
 What is stored (default tests/support/mpc_reference.json), with the digest of each shipped
 artifact so that a retrained model is reported instead of compared:
@@ -131,17 +133,20 @@ def record(out: str) -> int:
     return 0
 
 
-def check(path: str, with_case_study: bool = True) -> int:
+def check(path: str, with_case_study: bool = True, config: dict = None) -> int:
+    """``config``: MpcConfig fields for the bench sequences (the case study runs mpc.yaml's)."""
+    from sfc_mpc_node.mpc import MpcConfig
     with open(path) as f:
         ref = json.load(f)
     win = _window()
+    cfg = MpcConfig(**{"deadline_s": DEADLINE_S, **(config or {})})
     bad = 0
     for kind in KINDS:
         r = ref["bench"][kind]
         if r["digest"] != _digest(kind):
             print(f"[{kind}] the shipped artifact changed since the reference was recorded: not compared")
             continue
-        u0, cost, iters, _ = resolve_sequence(kind, r)
+        u0, cost, iters, _ = resolve_sequence(kind, r, cfg)
         dj = float(np.max(rel_dj(cost, r["cost"])))
         du = float(np.max(np.abs(u0 - np.array(r["u0"])) / win))
         ok = dj <= J_TOL and du <= U_TOL
@@ -173,10 +178,11 @@ def main(argv=None) -> int:
     c = sub.add_parser("check")
     c.add_argument("--ref", default=DEFAULT_REF)
     c.add_argument("--no-case-study", action="store_true")
+    c.add_argument("--config", default="{}", help="MpcConfig fields as JSON for the bench sequences")
     a = ap.parse_args(argv)
     if a.cmd == "record":
         return record(a.out)
-    return check(a.ref, not a.no_case_study)
+    return check(a.ref, not a.no_case_study, json.loads(a.config))
 
 
 if __name__ == "__main__":

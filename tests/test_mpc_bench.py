@@ -36,3 +36,13 @@ def test_dompc_reaches_the_same_optimum(kind):
         J_d = mpc.evaluate_plan(st, mpc.unscale_u(plan))
         assert J_d == pytest.approx(sol.cost, rel=1e-5)
         assert np.max(np.abs(z0 - mpc.scale_u(sol.u0))) < 2e-3
+
+
+def test_bench_variant_chain_reports_its_optimum_against_the_default():
+    out = run(quick=True, kinds=("nn",), log=lambda s: None, variants=("chain",))
+    names = {n: v for n, v, _ in out}
+    assert names["mpc_solve_ms_median_nn_chain"] > 0 and names["mpc_ratio_to_default_nn_chain"] > 0
+    assert names["mpc_optimum_rel_dj_max_nn_chain"] <= 1e-6
+    assert names["mpc_optimum_du0_max_nn_chain"] <= 1e-6
+    with pytest.raises(ValueError, match="unknown variants"):
+        run(quick=True, kinds=("nn",), log=lambda s: None, variants=("triple",))

@@ -14,10 +14,13 @@ Python work of ``solve`` around the solver call -- parameters, initial guess, wa
 predictions of the result; ``_functions``: the NLP's function and derivative evaluations;
 ``_ipopt``: the rest of the solver call -- linear solver, Ipopt's own work, the interface), the
 time per Ipopt iteration, the build time, and (not with --quick) the variants: lifted shooting,
-CasADi's generic derivatives, cold starts, and the generated-C path (``codegen``) with its build
-time from a cold and from a warm code cache.  docs/mpc_performance.md has the figures.
+CasADi's generic derivatives, cold starts, the generated-C path (``codegen``) with its build
+time from a cold and from a warm code cache, and the tree as one stage-wise chain
+(:mod:`.chain`) solved by Ipopt (``chain``) and by fatrop (``fatrop``), each with the largest
+difference of its optimum from the default's over the states.  ``--variants`` picks some of
+them.  docs/mpc_performance.md has the figures.
 
-    python -m sfc_mpc_node.mpc.bench [--quick] [--kinds cqr,bll]
+    python -m sfc_mpc_node.mpc.bench [--quick] [--kinds cqr,bll] [--variants chain,fatrop]
 """
 from __future__ import annotations
 
@@ -131,8 +134,14 @@ def _quiet():
     warnings.filterwarnings("ignore", message=".*ONNX.*|.*opcua.*")
 
 
+#: the variants of the full run: label -> MpcConfig changes
+VARIANTS = {"lifted": {"shooting": "lifted"}, "genericAD": {"structured_derivatives": False},
+            "cold": {"warm_start": False}, "codegen": {"codegen": True},
+            "chain": {"shooting": "chain"}, "fatrop": {"shooting": "chain", "solver": "fatrop"}}
+
+
 def bench_kind(kind: str, n_states: int, with_dompc: bool, log=print,
-               variants: bool = False):
+               variants=()):
     from .dompc_ref import DoMpcReference
     art, src = load_model(kind)
     cfg = MpcConfig()
@@ -157,15 +166,15 @@ def bench_kind(kind: str, n_states: int, with_dompc: bool, log=print,
             f"{k} {v['n']:g} x {v['ms']:.3f} ms" for k, v in res["per_function"].items()))
     if variants:
         cold_dir = tempfile.mkdtemp(prefix="sfc_bench_code_cache_")
-        with _code_cache(cold_dir):
-            t0 = time.perf_counter()
-            MultiStageMpc.from_artifact(art, cfg.replace(codegen=True))
-            res["codegen_build_cold_s"] = time.perf_counter() - t0
-            res["codegen_build_cold_how"] = codegen.last_build["how"]
-        for label, kw in (("lifted", {"shooting": "lifted"}),
-                          ("genericAD", {"structured_derivatives": False}),
-                          ("cold", {"warm_start": False}),
-                          ("codegen", {"codegen": True})):
+        if "codegen" in variants:
+            with _code_cache(cold_dir):
+                t0 = time.perf_counter()
+                MultiStageMpc.from_artifact(art, cfg.replace(codegen=True))
+                res["codegen_build_cold_s"] = time.perf_counter() - t0
+                res["codegen_build_cold_how"] = codegen.last_build["how"]
+        win = np.array(cfg.bounds()[1]) - np.array(cfg.bounds()[0])
+        for label in variants:
+            kw = VARIANTS[label]
             with _code_cache(cold_dir):                 # warm for codegen: compiled just above
                 vm = MultiStageMpc.from_artifact(art, cfg.replace(**kw))
             if label == "codegen":
@@ -173,16 +182,20 @@ def bench_kind(kind: str, n_states: int, with_dompc: bool, log=print,
                 log(f"[{kind}] codegen build: cold code cache {res['codegen_build_cold_s']:.2f} s "
                     f"({res['codegen_build_cold_how']}), warm {vm.build_time_s:.2f} s "
                     f"({codegen.last_build['how']})")
-            vw, vi = [], []
-            for st in states:
+            vw, vi, dj, du = [], [], [], []
+            for st, ref in zip(states, sols):
                 t1 = time.perf_counter()
                 r = vm.solve(st)
                 vw.append(time.perf_counter() - t1)
                 vi.append(r.iterations)
+                dj.append(abs(r.cost - ref.cost) / max(1.0, abs(ref.cost)))
+                du.append(float(np.max(np.abs(r.u0 - ref.u0) / win)))
             res[f"ours_{label}_ms"] = np.array(vw) * 1e3
+            res[f"ours_{label}_dj"], res[f"ours_{label}_du"] = max(dj), max(du)
             log(f"[{kind}] ours variant {label} ({kw}): build {vm.build_time_s:.2f} s, solve "
                 f"median {np.median(vw) * 1e3:.1f} ms, max {np.max(vw) * 1e3:.1f} ms, "
-                f"iterations {vi}")
+                f"iterations {vi} (sum {sum(vi)}, default {sum(res['ours_iter'])}); against the "
+                f"default max |dJ|/|J| {max(dj):.1e}, max |du0| {max(du):.1e} of the window")
         shutil.rmtree(cold_dir, ignore_errors=True)
     if not with_dompc:
         return res
@@ -213,14 +226,21 @@ def bench_kind(kind: str, n_states: int, with_dompc: bool, log=print,
     return res
 
 
-def run(quick: bool = False, kinds=("nn", "cqr", "bll"), log=None) -> List[Tuple[str, float, str]]:
+def run(quick: bool = False, kinds=("nn", "cqr", "bll"), log=None,
+        variants=None) -> List[Tuple[str, float, str]]:
+    """``variants``: labels of VARIANTS (None: all of them, none with ``quick``)."""
     log = log or (lambda s: print(s, file=sys.stderr))
     _quiet()
     n_states = 8 if quick else 20
+    if variants is None:
+        variants = () if quick else tuple(VARIANTS)
+    unknown = sorted(set(variants) - set(VARIANTS))
+    if unknown:
+        raise ValueError(f"MPC benchmark: unknown variants {unknown}; known: {sorted(VARIANTS)}")
     out: List[Tuple[str, float, str]] = []
     for kind in kinds:
         r = bench_kind(kind, n_states, with_dompc=kind in ("cqr", "bll"), log=log,
-                       variants=not quick)
+                       variants=tuple(variants))
         out.append((f"mpc_solve_ms_median_{kind}", float(np.median(r["ours_ms"])), "ms"))
         out.append((f"mpc_solve_ms_max_{kind}", float(np.max(r["ours_ms"])), "ms"))
         for part in ("python", "functions", "ipopt"):
@@ -232,15 +252,15 @@ def run(quick: bool = False, kinds=("nn", "cqr", "bll"), log=None) -> List[Tuple
             out.append((f"mpc_speedup_vs_dompc_{kind}",
                         float(np.median(r["dompc_ms"]) / np.median(r["ours_ms"])), "x"))
             out.append((f"mpc_same_optimum_share_{kind}", float(np.mean(r["agree"])), "-"))
-        if "ours_lifted_ms" in r:
-            out.append((f"mpc_solve_ms_median_{kind}_lifted", float(np.median(
-                r["ours_lifted_ms"])), "ms"))
-            out.append((f"mpc_solve_ms_median_{kind}_generic_ad", float(np.median(
-                r["ours_genericAD_ms"])), "ms"))
-            out.append((f"mpc_solve_ms_median_{kind}_cold", float(np.median(r["ours_cold_ms"])),
-                        "ms"))
-            out.append((f"mpc_solve_ms_median_{kind}_codegen", float(np.median(r["ours_codegen_ms"])),
-                        "ms"))
+        names = {"genericAD": "generic_ad"}
+        for label in variants:
+            name = f"{kind}_{names.get(label, label)}"
+            out.append((f"mpc_solve_ms_median_{name}", float(np.median(r[f"ours_{label}_ms"])), "ms"))
+            out.append((f"mpc_ratio_to_default_{name}", float(np.median(r[f"ours_{label}_ms"])
+                                                              / np.median(r["ours_ms"])), "x"))
+            out.append((f"mpc_optimum_rel_dj_max_{name}", r[f"ours_{label}_dj"], "-"))
+            out.append((f"mpc_optimum_du0_max_{name}", r[f"ours_{label}_du"], "-"))
+        if "codegen" in variants:
             out.append((f"mpc_codegen_speedup_{kind}", float(np.median(r["ours_ms"]) / np.median(
                 r["ours_codegen_ms"])), "x"))
             out.append((f"mpc_build_s_{kind}_codegen_cold", r["codegen_build_cold_s"], "s"))
@@ -252,8 +272,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--kinds", default="nn,cqr,bll")
+    ap.add_argument("--variants", default=None,
+                    help=f"comma-separated, of {','.join(VARIANTS)} (default: all; none with --quick)")
     a = ap.parse_args(argv)
-    for name, value, unit in run(a.quick, tuple(a.kinds.split(",")), log=print):
+    variants = None if a.variants is None else tuple(v for v in a.variants.split(",") if v)
+    for name, value, unit in run(a.quick, tuple(a.kinds.split(",")), log=print, variants=variants):
         print(f"{name}: {value:.6g} {unit}")
     return 0
 

@@ -34,8 +34,8 @@ from sfc_contract.config import check_value, param, param_specs
 from sfc_contract.narx import DECISION_NAMES, OUTPUT_NAMES
 from sfc_contract.window import D90_MAX_M, FLOW_WINDOW_M3S, NOMINAL_FLOWS_M3S
 
-SOLVERS = ("ipopt", "sqpmethod")
-SHOOTING = ("multiple", "lifted", "single")
+SOLVERS = ("ipopt", "sqpmethod", "fatrop")
+SHOOTING = ("multiple", "lifted", "single", "chain")
 HESSIANS = ("exact", "limited-memory")
 CONTINUATIONS = ("nominal", "branch")
 OBJECTIVES = ("economic", "tracking")
@@ -101,10 +101,12 @@ class MpcConfig:
     safe_q_air_m3s: float = param(NOMINAL_FLOWS_M3S["q_air_m3s"], "safe (fallback) Q_air [m^3/s]",
                                   lo=0.0, hi=1e-3)
     # --- solver ----------------------------------------------------------------------------------
-    solver: str = param("ipopt", "NLP solver (sqpmethod: with the qrqp QP solver)", choices=SOLVERS)
+    solver: str = param("ipopt", "NLP solver (sqpmethod: with the qrqp QP solver; fatrop: on shooting 'chain')",
+                        choices=SOLVERS)
     # multiple: outputs of every (branch, step) as variables (with structured_derivatives the
     # fastest, measured); lifted: also the first-layer pre-activations (block-diagonal Hessian,
-    # larger KKT); single: inputs only
+    # larger KKT); single: inputs only; chain: multiple shooting with the branches stacked and the
+    # lags as states, one stage-wise chain (sfc_mpc_node.mpc.chain; fatrop's layout; slower, measured)
     shooting: str = param("multiple", "transcription", choices=SHOOTING)
     hessian: str = param("exact", "Hessian of the Lagrangian", choices=HESSIANS)
     structured_derivatives: bool = param(
@@ -156,6 +158,9 @@ class MpcConfig:
                     if p]
         if problems:
             raise ValueError("MpcConfig: " + "; ".join(problems))
+        if self.solver == "fatrop" and self.shooting != "chain":
+            raise ValueError(f"MpcConfig.solver: fatrop needs shooting 'chain' (one stage-wise chain), "
+                             f"got shooting {self.shooting!r}")
         lo, hi = self.bounds()
         for i, n in enumerate(DECISION_NAMES):
             if not (0 <= lo[i] < hi[i]):

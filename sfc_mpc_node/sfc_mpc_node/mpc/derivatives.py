@@ -86,7 +86,7 @@ def _groups(tr: Transcription, lam_g) -> List[_Group]:
         Hcat = ca.horzcat(*[ca.vertcat(*c.hs) for c in members])
         Mrep = ca.repmat(tr.par.m, 1, n)
         mus = ca.horzcat(*[lam_g[tr.gi.dyn[c.branch, c.step]] for c in members])
-        mus = mus / ca.repmat(ca.DM(y_sc), 1, n)
+        mus = mus / ca.repmat(ca.DM(tr.dyn_sign * y_sc), 1, n)
         JT = jt.map(n, "serial")(Hcat, Mrep)          # (6, n*nh)
         HT = ht.map(n, "serial")(Hcat, Mrep, mus)     # (nh, n) diag | (nh, n*nh) full
         A = np.vstack([tr.tree.lifts[nm].A for nm in sp.nets])
@@ -190,7 +190,7 @@ def _jacobian(tr: Transcription, groups: List[_Group]):
                 for si, cc in enumerate(gr.cols[c]):
                     jr.append(posJ[(int(r), int(cc))])
                     jc.append(off + oi + (c * nF + fs[si]) * N_Y)      # column-major vec of (6, n*nF)
-                    jv.append(gr.coef[c][si] / y_sc[oi])
+                    jv.append(tr.dyn_sign * gr.coef[c][si] / y_sc[oi])
         VJ.append(ca.vec(G))
         off += N_Y * n * nF
     PJ = ca.DM.triplet(jr, jc, ca.DM(np.array(jv)), SJ.nnz(), off)

@@ -47,6 +47,7 @@ import numpy as np
 
 from sfc_contract.narx import LAG, N_Y, OUTPUT_NAMES, NarxState
 
+from .chain import ChainTranscription
 from .codegen import compile_functions
 from .config import MpcConfig
 from .derivatives import structured_derivatives
@@ -146,11 +147,13 @@ class MultiStageMpc:
     # ------------------------------------------------------------------------------------------
     def _build(self):
         cfg = self.cfg
-        self.transcription = tr = Transcription(self.tree, cfg, self.u_lo, self.u_rng, self.y_off, self.y_sc)
+        kind = ChainTranscription if cfg.shooting == "chain" else Transcription
+        self.transcription = tr = kind(self.tree, cfg, self.u_lo, self.u_rng, self.y_off, self.y_sc)
         self.lbx, self.ubx, self.lbg, self.ubg = tr.lbx, tr.ubx, tr.lbg, tr.ubg
         self._custom = {}
-        # the assembled derivatives are ipopt options (sqpmethod has no jac_g / hess_lag)
-        if (cfg.shooting == "multiple" and cfg.structured_derivatives and cfg.hessian == "exact"
+        # the assembled derivatives are ipopt options (sqpmethod and fatrop take no jac_g / hess_lag:
+        # they derive CasADi's generic ones from the NLP)
+        if (cfg.shooting in ("multiple", "chain") and cfg.structured_derivatives and cfg.hessian == "exact"
                 and cfg.solver == "ipopt"):
             self._custom = structured_derivatives(tr)
         #: the NLP's functions as compiled C (codegen.py), None: CasADi's virtual machine
@@ -227,6 +230,15 @@ class MultiStageMpc:
             ip.update({k[6:]: v for k, v in cfg.extra_solver_options.items()
                        if k.startswith("ipopt.")})
             opts.update({"ipopt": ip, "print_time": False, "error_on_fail": False})
+        elif cfg.solver == "fatrop":
+            nx, nu, ng = self.transcription.stages
+            fo = {"print_level": 0, "tol": cfg.tol,
+                  "max_iter": int(cfg.max_iter)}
+            if cfg.warm_start:
+                fo["mu_init"] = 1e-4           # fatrop (CasADi 3.8) takes no initial multipliers
+            fo.update({k[7:]: v for k, v in cfg.extra_solver_options.items() if k.startswith("fatrop.")})
+            opts.update({"structure_detection": "manual", "N": len(nx) - 1, "nx": nx, "nu": nu, "ng": ng,
+                         "fatrop": fo, "print_time": False, "error_on_fail": False})
         else:
             opts.update({"qpsol": "qrqp", "print_header": False, "print_iteration": False,
                          "print_status": False, "print_time": False, "error_on_fail": False,
@@ -237,7 +249,7 @@ class MultiStageMpc:
             if cfg.hessian == "exact":
                 opts["convexify_strategy"] = "regularize"
         opts.update({k: v for k, v in cfg.extra_solver_options.items()
-                     if not k.startswith("ipopt.")})
+                     if not k.startswith(("ipopt.", "fatrop."))})
         return opts
 
     def _make_solver(self):
@@ -312,7 +324,7 @@ class MultiStageMpc:
             z = np.clip(self.scale_u(p[Parameters.U_PREV]), 0.0, 1.0)
             plan = np.broadcast_to(z, (self.n_branches, self.horizon, N_FLOW)).copy()
         args["x0"] = self.initial_guess(plan, p)
-        if (prev is not None and cfg.solver == "ipopt" and cfg.warm_start_duals
+        if (prev is not None and cfg.solver in ("ipopt", "fatrop") and cfg.warm_start_duals
                 and prev.lam_g is not None):
             args["lam_g0"] = prev.lam_g[self.transcription.g_src]
             args["lam_x0"] = prev.lam_x[self.transcription.x_src]
@@ -326,6 +338,8 @@ class MultiStageMpc:
         finite = bool(np.all(np.isfinite(x))) and bool(np.isfinite(float(res["f"])))
         if cfg.solver == "ipopt":
             ok = status in IPOPT_OK
+        elif cfg.solver == "fatrop":
+            ok = bool(st.get("success", False))
         else:
             ok = bool(st.get("success", False))
         ok = ok and finite

@@ -181,6 +181,9 @@ class Transcription:
     point), ``fg(x, p)``, ``econ0(x, p)`` (stage cost of u_0 without the moves), the ``calls`` of the network
     in the constraints, and the warm-start maps ``x_src`` / ``g_src``."""
 
+    #: sign of the model rows: +1 f(x_{b,j}) - ys_{b,j+1} (here), -1 the chain's ys_{b,j+1} - f(x_{b,j})
+    dyn_sign = 1.0
+
     def __init__(self, tree: ScenarioTree, cfg: MpcConfig, u_lo, u_rng, y_off, y_sc):
         self.tree, self.cfg = tree, cfg
         self.horizon, self.n_branches = N, nb = cfg.horizon, tree.n_branches
@@ -319,7 +322,7 @@ class Transcription:
             Jb = 0
             for j in range(N):
                 q = Uphys[j]
-                dq = q - (par.u_prev if j == 0 else Uphys[j - 1])
+                dq = q - self.u_before(b, j)
                 if tracking:
                     econ = g_trk * (Y[j][I_D50] - d50_ref) ** 2 - g_mpm * rho_pm * q[0] + g_mtm * rho_tm * q[1]
                 else:
@@ -336,6 +339,10 @@ class Transcription:
             for j in range(1, N + 1):
                 J = J + pen * EPS_SCALE_M * self.e_var[b][j]
         return J, econ0
+
+    def u_before(self, b: int, j: int):
+        """The flows (SI) before step j of branch b, the move term's reference: u_prev for j = 0."""
+        return self.par.u_prev if j == 0 else self.u_phys[b][j - 1]
 
     # ---- decision vector <-> plan ------------------------------------------------------------
     def plan_from_x(self, x: np.ndarray) -> np.ndarray:
