@@ -12,6 +12,7 @@ from collections import defaultdict
 import pytest
 from support.nodes import stop_clean
 
+from sfc_contract.graph import plant_startup_gate
 from sfc_contract.paths import bringup_file
 from sfc_plant.command_authority import MAX_MESSAGE_CHARS
 from sfc_ros.launcher import Graph
@@ -127,9 +128,8 @@ def test_rogue_flood_applies_nothing_the_mpc_commands_every_step(ros_available, 
                     params_files=[str(bringup_file("config", "mpc.yaml"))])
         rogue = start_rogue(graph, "--rate-hz", str(rate), "--duration-s", "60", "--kind", "valid")
         plant = graph.start("plant", "sfc_plant", "plant_node",
-                            dict(scenario.plant_parameters(), startup_min_outlet_subscribers=2,
-                                 startup_outlet_subscriber_nodes="sfc_estimator,sfc_recorder",
-                                 startup_min_setpoint_publishers=1, startup_timeout_s=120.0,
+                            dict(scenario.plant_parameters(), **plant_startup_gate(["recorder"]),
+                                 startup_timeout_s=120.0,
                                  startup_settle_s=1.0, exit_linger_s=0.5, lockstep_timeout_s=10.0,
                                  authority_key_file=key_file),
                             params_files=[str(bringup_file("config", "plant.yaml"))])

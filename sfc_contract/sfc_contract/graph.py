@@ -53,6 +53,26 @@ STARTUP_SETTLE_S = 1.0
 EXIT_LINGER_S = 1.0
 
 
+def plant_startup_gate(listeners=("recorder",), estimator: bool = True) -> Dict[str, Any]:
+    """The plant's start-up gate parameters for a loop with the estimator (when ``estimator``), a
+    controller and the ``listeners`` (roles that subscribe to every topic: "recorder", "bridge"):
+    step 0 only once the outlet, the estimator's inputs and /sfc/mpc/diagnostics have their readers,
+    counted and by name -- a count alone is also met by a foreign subscriber (a ros2 topic echo, a
+    rogue copying the outlet), and a listener subscribes to /sfc/mpc/diagnostics only once it has
+    discovered the MPC, which under load can come seconds after the MPC started. The timeouts stay
+    the caller's."""
+    names = [NODE_TABLE[r][2] for r in listeners]
+    own = [NODE_TABLE["estimator"][2]] if estimator else []
+    return dict(startup_min_outlet_subscribers=len(own) + len(names),
+                startup_outlet_subscriber_nodes=",".join(own + names),
+                startup_diagnostics_subscriber_nodes=",".join(names),
+                startup_min_setpoint_publishers=1,
+                startup_min_diagnostics_subscribers=len(names),
+                # the same readers on the estimator's inputs, matched (on a lossy link to another
+                # host endpoints match seconds apart; docs/deployment.md)
+                startup_min_input_subscribers=len(own) + len(names))
+
+
 @dataclass(frozen=True)
 class NodeSpec:
     """One node of the graph: what to run and with which parameters (the file first, then the
@@ -138,18 +158,8 @@ def closed_loop_graph(scenario: Scenario, model_kind: str, *, model_path: str = 
                                 f"(sfc train {model_kind} ... or --model-path / model_path)")
     files = dict(params_files or {})
     controller = "open_loop" if open_loop else "mpc"
-    listeners = int(record) + int(live)      # the recorder and the bridge subscribe to every topic
-    # by name too: a count alone is also met by a foreign subscriber (a ros2 topic echo, a rogue)
-    listener_names = [NODE_TABLE[r][2] for r, on in (("recorder", record), ("bridge", live)) if on]
-    plant = dict(scenario.plant_parameters(),
-                 startup_min_outlet_subscribers=1 + listeners,
-                 startup_outlet_subscriber_nodes=",".join([NODE_TABLE["estimator"][2], *listener_names]),
-                 startup_diagnostics_subscriber_nodes=",".join(listener_names),
-                 startup_min_setpoint_publishers=1,
-                 startup_min_diagnostics_subscribers=listeners,
-                 # the same readers on the estimator's inputs, matched (on a lossy link to another
-                 # host endpoints match seconds apart; docs/deployment.md)
-                 startup_min_input_subscribers=1 + listeners,
+    listeners = [r for r, on in (("recorder", record), ("bridge", live)) if on]
+    plant = dict(scenario.plant_parameters(), **plant_startup_gate(listeners),
                  startup_timeout_s=STARTUP_TIMEOUT_S, startup_settle_s=STARTUP_SETTLE_S,
                  exit_linger_s=EXIT_LINGER_S,
                  authority_key_file=authority_key_file,

@@ -99,13 +99,12 @@ def start_signed_plant(graph, scenario, key_file: str, keyring_file: str, lockst
     beside it): the scenario's parameters, the command authority and key ring, and step 0 only once
     the estimator and the recorder are subscribed by name (a rogue reading the outlet makes a count
     of subscribers too)."""
+    from sfc_contract.graph import plant_startup_gate
     from sfc_contract.paths import bringup_file
 
     return graph.start("plant", "sfc_plant", "plant_node",
-                       dict(scenario.plant_parameters(), startup_min_outlet_subscribers=2,
-                            startup_outlet_subscriber_nodes="sfc_estimator,sfc_recorder",
-                            startup_diagnostics_subscriber_nodes="sfc_recorder",
-                            startup_min_setpoint_publishers=1, startup_timeout_s=120.0,
+                       dict(scenario.plant_parameters(), **plant_startup_gate(["recorder"]),
+                            startup_timeout_s=120.0,
                             startup_settle_s=1.0, exit_linger_s=1.5, lockstep_timeout_s=lockstep_timeout_s,
                             authority_key_file=key_file, authority_keyring_file=keyring_file),
                        params_files=[str(bringup_file("config", "plant.yaml"))])
