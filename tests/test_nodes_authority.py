@@ -61,10 +61,9 @@ def rogue_report(rogue) -> dict:
 
 
 def start_plant(graph, steady_file, key_file, controller, max_steps, **params):
+    # a rogue reading the outlet makes a count too: the estimator and the recorder by name
     base = dict(initial_state=steady_file, seed=SEED, max_steps=max_steps, lockstep_timeout_s=5.0,
-                startup_min_outlet_subscribers=2, startup_min_setpoint_publishers=1, startup_settle_s=0.5,
-                # a rogue reading the outlet makes the count too: the recorder by name
-                startup_outlet_subscriber_nodes="sfc_recorder",
+                **plant_startup_gate(["recorder"], mpc_diagnostics=False), startup_settle_s=0.5,
                 exit_linger_s=0.5, authority_key_file=key_file, authority_controller=controller)
     base.update(params)
     return graph.start("plant", "sfc_plant", "plant_node", base)
@@ -176,7 +175,7 @@ def test_rogue_flood_is_refused_the_responder_commands_every_step(ros_available,
         rogue = start_rogue(graph, "--rate-hz", str(rate), "--duration-s", "30", "--kind", "valid",
                             "--controller-id", "sfc_responder")
         time.sleep(1.0)
-        plant = start_plant(graph, steady_file, key_file, "sfc_responder", n, startup_min_outlet_subscribers=2)
+        plant = start_plant(graph, steady_file, key_file, "sfc_responder", n)
         text = finish(graph, plant, rec, timeout=60)
         rep = rogue_report(rogue)
     assert rep["published"] > rate, rep

@@ -17,6 +17,12 @@ FIGURES = {"lockstep_signed_steps_per_10s", "flood_lockstep_steps_per_10s", "flo
 #: depends on the consumer's CPU share -- at load 13-14 a reader filled and a step was missed; a
 #: capacity, which the benchmark reports as flood_misses)
 FLOOD_RATES = [1500, pytest.param(5000, marks=pytest.mark.slow, id="5000")]
+#: the plant's wait for a step's answer in these tests: longer than Fast DDS's 3 s heartbeat period, so
+#: that what is asserted is "no step lost", not "no step late". Under a flood on a loaded machine a
+#: reader or a shared-memory port can be full when the producer's sample arrives; reliable delivery
+#: resends it at the writer's next heartbeat (CI: 1 of 30 steps at the benchmark's 2 s, 1 run in 8 with
+#: two busy loops beside it). How often a step is late is the benchmark's flood_misses.
+LOCKSTEP_TIMEOUT_S = 10.0
 
 
 @pytest.mark.slow
@@ -37,7 +43,8 @@ def test_flooded_signed_lockstep_completes_every_step(ros_available, ros_domain,
     rogue's setpoints refused, none applied."""
     from sfc_cli import bench_authority
 
-    r = bench_authority.measure(30, rogue="valid", domain_id=ros_domain, rate_hz=rate)
+    r = bench_authority.measure(30, rogue="valid", domain_id=ros_domain, rate_hz=rate,
+                                lockstep_timeout_s=LOCKSTEP_TIMEOUT_S)
     assert r["steps"] == 30 and r["misses"] == 0 and r["refused"] > 0, r
     assert r["rogue"]["published"] > 0 and r["rogue"]["subscribers"] >= 1, r["rogue"]
 
@@ -48,7 +55,8 @@ def test_input_flooded_all_signed_lockstep_completes_every_step(ros_available, r
     state samples from two rogues; every step answered, none missed."""
     from sfc_cli import bench_authority
 
-    r = bench_authority.measure(30, input_flood=True, domain_id=ros_domain, rate_hz=rate)
+    r = bench_authority.measure(30, input_flood=True, domain_id=ros_domain, rate_hz=rate,
+                                lockstep_timeout_s=LOCKSTEP_TIMEOUT_S)
     assert r["steps"] == 30 and r["misses"] == 0, r
     assert r["rogue"]["rate_hz_achieved"] > 0, r["rogue"]
 

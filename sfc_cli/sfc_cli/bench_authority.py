@@ -39,6 +39,7 @@ import time
 
 from sfc_cli.bench_graph import PLANT_COMMON, _domain, _plant_report
 from sfc_contract.authority import create_key_file
+from sfc_contract.graph import plant_startup_gate
 from sfc_contract.loop_auth import provision_keyrings
 from sfc_contract.paths import bringup_file
 from sfc_ros.launcher import Graph, release_domain
@@ -101,10 +102,11 @@ class CpuSampler:
 
 def measure(n_steps: int, rogue: str | None = None, rate_hz: float = ROGUE_RATE_HZ,
             domain_id: int | None = None, timeout_s: float = 180.0, signed_all: bool = False,
-            input_flood: bool = False, rogue_nice: int = 0) -> dict:
+            input_flood: bool = False, rogue_nice: int = 0, lockstep_timeout_s: float = 2.0) -> dict:
     """The signed lockstep loop for n_steps, with a rogue of ``rogue`` kind (valid | mixed) or none;
     ``signed_all``: every loop message signed and verified (key rings); ``input_flood``: (all signed)
-    two rogues forging outlet and state samples at rate_hz / 2 each. Steps, wall_s, steps_per_10s,
+    two rogues forging outlet and state samples at rate_hz / 2 each; ``lockstep_timeout_s``: how long
+    the plant waits for a step's answer before it holds (a miss). Steps, wall_s, steps_per_10s,
     misses, refused, the rogues' reports, logs."""
     domain, allocated = _domain(domain_id)
     logs = tempfile.mkdtemp(prefix="sfc-bench-authority-")
@@ -134,9 +136,16 @@ def measure(n_steps: int, rogue: str | None = None, rate_hz: float = ROGUE_RATE_
                 floods.append(graph.start("rogue_state", "sfc_testing", "rogue_publisher", prefix=nice, args=[
                     "--topic", "narx_state", "--kind", "scaled", "--scale", "0.6",
                     "--rate-hz", half, "--duration-s", str(timeout_s), "--node-name", "sfc_rogue_state"]))
+            # step 0 once the estimator and the rogues that copy the outlet (the setpoint rogue, the
+            # outlet forger) are subscribed to it by name: a count is met by a rogue before the
+            # estimator (its first outlet lost, step 0 missed), and the flood is on from step 0
+            gate = plant_startup_gate([])
+            followers = (["sfc_rogue"] if rogue else []) + (["sfc_rogue_outlet"] if input_flood else [])
+            gate["startup_outlet_subscriber_nodes"] = ",".join([gate["startup_outlet_subscriber_nodes"], *followers])
+            gate["startup_min_outlet_subscribers"] += len(followers)
             plant = graph.start("plant", "sfc_plant", "plant_node",
-                                dict(PLANT_COMMON, max_steps=int(n_steps), mode="lockstep",
-                                     lockstep_timeout_s=2.0, authority_key_file=key,
+                                dict(PLANT_COMMON, **gate, max_steps=int(n_steps), mode="lockstep",
+                                     lockstep_timeout_s=float(lockstep_timeout_s), authority_key_file=key,
                                      authority_controller="sfc_responder",
                                      authority_keyring_file=rings.get("plant", "")),
                                 params_files=[str(bringup_file("config", "plant.yaml"))])

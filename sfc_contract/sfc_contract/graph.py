@@ -53,21 +53,24 @@ STARTUP_SETTLE_S = 1.0
 EXIT_LINGER_S = 1.0
 
 
-def plant_startup_gate(listeners=("recorder",), estimator: bool = True) -> Dict[str, Any]:
+def plant_startup_gate(listeners=("recorder",), estimator: bool = True,
+                       mpc_diagnostics: bool = True) -> Dict[str, Any]:
     """The plant's start-up gate parameters for a loop with the estimator (when ``estimator``), a
     controller and the ``listeners`` (roles that subscribe to every topic: "recorder", "bridge"):
     step 0 only once the outlet, the estimator's inputs and /sfc/mpc/diagnostics have their readers,
     counted and by name -- a count alone is also met by a foreign subscriber (a ros2 topic echo, a
     rogue copying the outlet), and a listener subscribes to /sfc/mpc/diagnostics only once it has
-    discovered the MPC, which under load can come seconds after the MPC started. The timeouts stay
-    the caller's."""
+    discovered the MPC, which under load can come seconds after the MPC started
+    (``mpc_diagnostics`` False: the controller publishes none, e.g. a test's responder). The
+    timeouts stay the caller's."""
     names = [NODE_TABLE[r][2] for r in listeners]
     own = [NODE_TABLE["estimator"][2]] if estimator else []
+    diag = names if mpc_diagnostics else []
     return dict(startup_min_outlet_subscribers=len(own) + len(names),
                 startup_outlet_subscriber_nodes=",".join(own + names),
-                startup_diagnostics_subscriber_nodes=",".join(names),
+                startup_diagnostics_subscriber_nodes=",".join(diag),
                 startup_min_setpoint_publishers=1,
-                startup_min_diagnostics_subscribers=len(names),
+                startup_min_diagnostics_subscribers=len(diag),
                 # the same readers on the estimator's inputs, matched (on a lossy link to another
                 # host endpoints match seconds apart; docs/deployment.md)
                 startup_min_input_subscribers=len(own) + len(names))

@@ -315,6 +315,7 @@ def _run_input(node, a, report: dict) -> int:
         return template
 
     t0 = time.monotonic()
+    t_sched = t0          # the publishing schedule's origin
     next_spin = t0
     i = 0
     try:
@@ -325,7 +326,7 @@ def _run_input(node, a, report: dict) -> int:
             if now >= next_spin:
                 ex.spin_once(timeout_sec=0.0)
                 next_spin = now + 0.002
-            target = t0 + i / a.rate_hz
+            target = t_sched + i / a.rate_hz
             if target > now:
                 time.sleep(min(target - now, 0.002))
                 continue
@@ -334,7 +335,10 @@ def _run_input(node, a, report: dict) -> int:
                 t = float(rng.uniform(0.0, 1e6))
                 m.clock.sec, m.clock.nanosec = int(t), int((t % 1.0) * 1e9)
             elif not genuine:
+                # nothing to copy yet: the schedule starts with the first genuine sample, so the
+                # flood is ``rate_hz`` from then on, not a burst that catches up the wait
                 time.sleep(0.002)
+                t_sched = time.monotonic()
                 continue
             elif a.kind == "replay":
                 m = genuine[i % len(genuine)][0]              # unchanged: a valid tag of an earlier step
@@ -359,7 +363,8 @@ def _run_input(node, a, report: dict) -> int:
     finally:
         elapsed = time.monotonic() - t0
         report.update(published=i, duration_s=round(elapsed, 3), topic=a.topic,
-                      rate_hz_achieved=round(i / elapsed, 1) if elapsed > 0 else 0.0, genuine_seen=seen["n"])
+                      rate_hz_achieved=round(i / (time.monotonic() - t_sched), 1) if i else 0.0,
+                      genuine_seen=seen["n"])
     pub.wait_for_all_acked(rclpy_duration(2.0))
     return 0
 
