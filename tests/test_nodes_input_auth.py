@@ -36,7 +36,7 @@ def run_loop(tmp_path, domain, name, rogue_args=()):
     scenario = _scenario()
     out = tmp_path / name
     out.mkdir()
-    rings = la.provision_keyrings(str(out))
+    rings = la.provision_keyrings(str(out), roles=("plant", "estimator", "mpc", "recorder"))
     key = create_key_file(str(out / "authority.key"))
     bag = out / "bag"
     with Graph(domain, str(out / "logs")) as graph:
@@ -71,20 +71,18 @@ def run_loop(tmp_path, domain, name, rogue_args=()):
 
 
 def genuine_series(bag, rings):
-    """The applied setpoints and the outlet samples of the bag that verify under the plant's key (the
-    bag records the rogue's too), as exact tuples."""
+    """The applied setpoints and the outlet samples of the bag that verify under the run's recorder
+    ring (sfc_cli.authenticated, as sfc run reads its bag; the bag records the rogue's too), as exact
+    tuples."""
     from sfc_bags.reader import open_bag
+    from sfc_cli.authenticated import BagFilter
 
-    ring = la.load_keyring(rings["estimator"])
-    v = la.InputVerifier(ring, {la.OUTLET: la.PLANT_ID, la.APPLIED: la.PLANT_ID})
+    keep = BagFilter.from_file(rings["recorder"])
     applied, outlet = [], []
     for raw, msg in open_bag(bag).decoded(["/sfc/plant/applied_setpoint", "/sfc/plant/outlet"]):
-        kind = la.APPLIED if raw.topic.endswith("applied_setpoint") else la.OUTLET
-        tag = bytes(bytearray(msg.signer_tag))
-        if v.check(kind, msg, msg.signer_id, msg.signer_sequence, tag) is not None:
+        if not keep(raw.topic, msg):
             continue
-        v.accept(kind, msg.signer_id, msg.signer_sequence, tag)
-        if kind == la.APPLIED:
+        if raw.topic.endswith("applied_setpoint"):
             applied.append((msg.step, msg.q_pm_m3s, msg.q_air_m3s, msg.q_tm_m3s, msg.source, msg.held))
         else:
             outlet.append((msg.step, msg.t_pm_k, msg.t_tm_k, msg.c_pm_kgkg, msg.d10_m, msg.d50_m, msg.d90_m,
@@ -126,7 +124,18 @@ def clean(tmp_path_factory, ros_available):
     from sfc_cli.alarms import alarms_in_bag
 
     assert not alarms_in_bag(bag).any, alarms_in_bag(bag).lines()
-    return applied, outlet
+    return applied, outlet, run_kpis(bag, rings)
+
+
+def run_kpis(bag, rings) -> dict:
+    """The run's KPIs as sfc run computes them (through its recorder ring), without the wall-clock
+    solve times and the count of samples left out."""
+    from sfc_cli.kpi import bag_kpis
+
+    k = bag_kpis(bag, rings["recorder"])
+    assert k["authenticated_samples"] is True
+    return {key: v for key, v in k.items() if not key.startswith("solve_time")
+            and key not in ("refused_samples", "refused_by_topic")}
 
 
 ATTACKS = {
@@ -158,6 +167,8 @@ def test_an_attacked_input_changes_nothing_applied_and_the_alarm_names_the_rogue
     applied, outlet = genuine_series(bag, rings)
     assert applied == clean[0]                          # bit-identical: every flow of every step
     assert outlet == clean[1]
+    # and the KPIs sfc run computes from the bag (the rogue's samples are in it: left out)
+    assert run_kpis(bag, rings) == clean[2]
     reps = input_auth_reports(bag, consumer)
     alarms = [(msg, kv) for level, msg, kv in reps if level == 2]
     assert alarms, reps[-3:]

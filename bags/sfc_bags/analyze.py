@@ -90,12 +90,15 @@ def flatten(obj, prefix: str = "") -> dict:
     return out
 
 
-def topic_table(reader: BagReader, topic: str):
-    """pandas DataFrame of one topic (see module docstring)."""
+def topic_table(reader: BagReader, topic: str, keep=None):
+    """pandas DataFrame of one topic (see module docstring); ``keep(topic, message)``: only the
+    messages it is true for (called in bag order; e.g. the authenticated ones, sfc_cli.authenticated)."""
     import pandas as pd
     start = reader.start_ns or 0
     rows = []
     for m, obj in reader.decoded([topic]):
+        if keep is not None and not keep(topic, obj):
+            continue
         row = {"t_s": (m.log_time_ns - start) / 1e9, "log_time_ns": m.log_time_ns}
         row.update(flatten(obj))
         rows.append(row)
@@ -123,18 +126,19 @@ def table_name(topic: str) -> str:
     return topic.strip("/").replace("/", "__") or "root"
 
 
-def tables(reader: BagReader, only=None) -> dict:
-    """topic -> DataFrame for every topic with messages (or only the named ones)."""
-    return {t: topic_table(reader, t) for t in sorted(reader.topics)
+def tables(reader: BagReader, only=None, keep=None) -> dict:
+    """topic -> DataFrame for every topic with messages (or only the named ones); ``keep``: see
+    :func:`topic_table`."""
+    return {t: topic_table(reader, t, keep) for t in sorted(reader.topics)
             if reader.topics[t].count and (only is None or t in only)}
 
 
-def load_tables(bag, only=None) -> dict:
-    """The tables of a bag (every topic, or ``only`` these) without writing anything. Raises
-    BagError (also for a contract topic of the wrong type)."""
+def load_tables(bag, only=None, keep=None) -> dict:
+    """The tables of a bag (every topic, or ``only`` these; ``keep``: see :func:`topic_table`)
+    without writing anything. Raises BagError (also for a contract topic of the wrong type)."""
     reader = open_bag(bag)
     check_types(reader)
-    return tables(reader, only)
+    return tables(reader, only, keep)
 
 
 def write_tables(tabs: dict, out_dir: Path, fmt: str = "csv") -> list[Path]:

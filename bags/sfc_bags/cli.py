@@ -126,9 +126,10 @@ def output_dir_problem(path) -> str | None:
     return None
 
 
-def analyze_main(argv=None, kpi_lines=None) -> int:
-    """``kpi_lines(bag, out_dir) -> list[str]``: the experiment layer's control KPIs for a bag with
-    MPC diagnostics (``sfc analyze`` passes sfc_cli's; this package computes none itself)."""
+def analyze_main(argv=None, kpi_lines=None, add_arguments=None) -> int:
+    """``kpi_lines(bag, out_dir, args) -> list[str]``: the experiment layer's control KPIs for a bag
+    with MPC diagnostics (``sfc analyze`` passes sfc_cli's; this package computes none itself);
+    ``add_arguments(parser)``: its own options (in ``args``)."""
     ap = argparse.ArgumentParser(prog="sfc analyze", description=(
         "Turn a bag into tidy tables (one per topic), PNG figures and a summary; with MPC "
         "diagnostics in the bag also the control KPIs."))
@@ -139,6 +140,8 @@ def analyze_main(argv=None, kpi_lines=None) -> int:
     ap.add_argument("--strict", action="store_true", help="a truncated bag is an error")
     ap.add_argument("--force", action="store_true",
                     help="replace an existing --out directory that is not an earlier analysis")
+    if add_arguments is not None:
+        add_arguments(ap)
     a = ap.parse_args(argv)
     from .analyze import DIAG, analyze
     from .reader import open_bag
@@ -155,7 +158,7 @@ def analyze_main(argv=None, kpi_lines=None) -> int:
 
         def kpis(summ, tmp_dir):        # written into the analysis before it is renamed
             if summ.has_topic(DIAG) and kpi_lines is not None:
-                lines.extend(kpi_lines(a.bag, tmp_dir))
+                lines.extend(kpi_lines(a.bag, tmp_dir, a))
 
         summ, tabs, figs = analyze(a.bag, a.out, fmt=a.format, make_figures=not a.no_figures,
                                    force=a.force, extra=kpis)

@@ -85,11 +85,14 @@ class Completeness:
         return [f"INCOMPLETE run (KPIs from a partial bag): missing steps: {counts}"]
 
 
-def steps_in_bag(bag) -> Tuple[Dict[str, set], object]:
+def steps_in_bag(bag, keyring_file: str = "") -> Tuple[Dict[str, set], object]:
     """(kind -> the step numbers of its messages in the bag, the controller's setpoints only, and
-    "held" -> the steps the plant reports as held; the bag's reader)."""
+    "held" -> the steps the plant reports as held; the bag's reader). ``keyring_file``: only the
+    samples that verify count (sfc_cli.authenticated: a forged sample cannot fill a lost step)."""
     from sfc_bags.reader import open_bag
+    from sfc_cli.authenticated import bag_filter
 
+    keep = bag_filter(keyring_file)
     reader = open_bag(bag)
     by_topic = {topic: kind for kind, (topic, _) in KINDS.items()}
     present = {kind: set() for kind in KINDS}
@@ -98,6 +101,8 @@ def steps_in_bag(bag) -> Tuple[Dict[str, set], object]:
     commanded: Dict[int, set] = {}
     wanted = [t for t in by_topic if t in reader.topics]
     for raw, msg in reader.decoded(wanted):
+        if keep is not None and not keep(raw.topic, msg):
+            continue
         kind = by_topic[raw.topic]
         step = int(msg.step)
         if kind == "setpoint":
@@ -120,10 +125,11 @@ def _flows(msg) -> tuple:
     return (float(msg.q_pm_m3s), float(msg.q_air_m3s), float(msg.q_tm_m3s))
 
 
-def check_bag(bag, max_steps: int) -> Completeness:
+def check_bag(bag, max_steps: int, keyring_file: str = "") -> Completeness:
     """The completeness of ``bag`` for a lockstep run of ``max_steps`` steps (see the module
-    docstring). Raises sfc_bags.reader.BagError for an unreadable bag."""
-    present, reader = steps_in_bag(bag)
+    docstring; ``keyring_file``: of the authenticated samples, :func:`steps_in_bag`). Raises
+    sfc_bags.reader.BagError for an unreadable bag."""
+    present, reader = steps_in_bag(bag, keyring_file)
     result = Completeness(str(bag), int(max_steps), bag_problem=reader.problem or "")
     for kind, (_topic, last) in KINDS.items():
         expected = [k for k in range(0, int(max_steps) + last + 1)

@@ -232,7 +232,7 @@ def _run_graph(spec: dict, scenario, artifact: str, scratch: str) -> tuple[dict,
                               "--timeout", repr(float(spec.get("run_timeout_s", 1800.0)))])
     args.out = os.path.join(scratch, "bag")
     res = run_closed_loop(args)
-    kpis = bag_kpis(res["bag"])
+    kpis = bag_kpis(res["bag"], res["keyring"])
     if not kpis:
         raise RuntimeError(f"{res['bag']}: no MPC diagnostics recorded")
     kpis["graph_wall_s"] = res["wall_s"]

@@ -149,9 +149,12 @@ def case_study_figure(tabs: dict, path) -> Path | None:
     return path
 
 
-def bag_figures(bag, out_dir) -> list[Path]:
-    """The control figures of a bag into ``<out_dir>/figures/`` (none without MPC diagnostics)."""
+def bag_figures(bag, out_dir, keyring_file: str = "") -> list[Path]:
+    """The control figures of a bag into ``<out_dir>/figures/`` (none without MPC diagnostics);
+    ``keyring_file``: drawn from the authenticated samples only (sfc_cli.authenticated)."""
     from sfc_bags.analyze import load_tables
+    from sfc_cli.authenticated import bag_filter
 
-    made = case_study_figure(load_tables(bag, only=FIGURE_TOPICS), Path(out_dir) / "figures" / CASE_STUDY_PNG)
+    tabs = load_tables(bag, only=FIGURE_TOPICS, keep=bag_filter(keyring_file))
+    made = case_study_figure(tabs, Path(out_dir) / "figures" / CASE_STUDY_PNG)
     return [made] if made is not None else []

@@ -177,11 +177,21 @@ def _unauthenticated_steps(diag) -> int:
     return int(diag["fallback_reason"].astype(str).str.startswith(NO_AUTHENTICATED_STATE).sum())
 
 
-def bag_kpis(bag) -> dict:
-    """The KPIs of a bag ({} without MPC diagnostics). Raises sfc_bags.reader.BagError."""
+def bag_kpis(bag, keyring_file: str = "") -> dict:
+    """The KPIs of a bag ({} without MPC diagnostics). With ``keyring_file`` (the run's
+    recorder.keyring) only the samples that verify count (sfc_cli.authenticated: a rogue's forged
+    outlet or diagnostics in the bag change no KPI) and the KPIs say so: ``authenticated_samples``
+    True, ``refused_samples`` / ``refused_by_topic`` what was left out. Raises
+    sfc_bags.reader.BagError, sfc_contract.loop_auth.KeyFileError."""
     from sfc_bags.analyze import load_tables
+    from sfc_cli.authenticated import bag_filter
 
-    return control_kpis(load_tables(bag, only=KPI_TOPICS))
+    keep = bag_filter(keyring_file)
+    kpis = control_kpis(load_tables(bag, only=KPI_TOPICS, keep=keep))
+    if kpis and keep is not None:
+        kpis.update(authenticated_samples=True, refused_samples=int(sum(keep.refused.values())),
+                    refused_by_topic=dict(sorted(keep.refused.items())))
+    return kpis
 
 
 def summary_lines(kpis: dict) -> list[str]:
@@ -207,6 +217,12 @@ def summary_lines(kpis: dict) -> list[str]:
             f"{100 * k[f'applied_{c}_share']:.1f}" for c in APPLIED_CATEGORIES)
             + f" % of {k['applied_steps']} control steps"
             + ("" if k.get("applied_held_known", True) else " (no held flag in this bag: holds unknown)"))
+    if k.get("authenticated_samples"):
+        left = k.get("refused_samples", 0)
+        out.append("  read through the key ring: " + (
+            f"{left} sample(s) that do not verify left out ("
+            + ", ".join(f"{t} {n}" for t, n in k.get("refused_by_topic", {}).items()) + ")"
+            if left else "every producer's sample verified"))
     if k.get("warmup_source") == "none":
         out.append(f"  (no {NARX} in the bag: no warm-up known, every MPC step counted)")
     return out
@@ -219,13 +235,14 @@ def write_kpis(kpis: dict, out_dir) -> Path:
     return path
 
 
-def kpis_from_bag(bag: str, d90_max_m: float | None = None) -> dict:
+def kpis_from_bag(bag: str, d90_max_m: float | None = None, keyring_file: str = "") -> dict:
     """Analyse a run's bag (tables and figures under ``<bag>/analysis``, see sfc_bags.analyze) and
-    return its KPIs with ``figures`` and ``complete``. RuntimeError without MPC diagnostics or when
+    return its KPIs with ``figures`` and ``complete``; ``keyring_file``: KPIs and figure from the
+    authenticated samples only (:func:`bag_kpis`). RuntimeError without MPC diagnostics or when
     the diagnostics' d90 limit is not ``d90_max_m``."""
     from sfc_bags.analyze import analyze
 
-    kpis = bag_kpis(bag)
+    kpis = bag_kpis(bag, keyring_file)
     if not kpis:
         raise RuntimeError(f"{bag}: no {DIAG} recorded, so no control KPIs")
     if d90_max_m is not None and not math.isclose(kpis["d90_limit_m"], d90_max_m, rel_tol=1e-9):
@@ -238,7 +255,7 @@ def kpis_from_bag(bag: str, d90_max_m: float | None = None) -> dict:
         # kpis.json and figures/case_study.png go into the analysis before it is renamed into place
         # (sfc_bags.analyze)
         write_kpis(kpis, out)
-        made.extend(p.relative_to(out) for p in bag_figures(bag, out))
+        made.extend(p.relative_to(out) for p in bag_figures(bag, out, keyring_file))
 
     summary, _tables, figures = analyze(bag, extra=extra)
     figures = list(figures) + [Path(summary.out_dir) / p for p in made]

@@ -114,8 +114,10 @@ def run_closed_loop(args) -> dict:
         raise ControllerLost(f"plant: {said[-1] if said else 'its controller was lost'}; logs in {log_dir}")
     if codes.get(spec.end_role) != 0:
         raise RuntimeError(f"{spec.end_role} exited with {codes.get(spec.end_role)}; logs in {log_dir}")
+    # the bag is read through every producer's key (sfc_cli.authenticated): its forged samples (a
+    # rogue's, kept as evidence) count in no KPI; the open-loop node signs nothing to verify
     return {"bag": args.out, "wall_s": wall, "exit_codes": codes, "logs": log_dir,
-            "scenario": scenario}
+            "scenario": scenario, "keyring": "" if open_loop else rings["recorder"]}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -213,7 +215,8 @@ def main(argv: list[str] | None = None) -> int:
         # samples refused, a second /clock) ends the run with EXIT_ALARM, before any other code
         alarms = alarms_in_bag(result["bag"]) if args.record else AlarmSummary()
         # every control step's messages in the bag (sfc_cli.completeness), else exit 3
-        check = completeness.check_bag(result["bag"], scenario.max_steps) if args.record else None
+        check = completeness.check_bag(result["bag"], scenario.max_steps, result["keyring"]) \
+            if args.record else None
         if check is not None and not check.complete and not args.allow_incomplete:
             for line in check.lines() + alarms.lines():
                 print(f"sfc run: {line}", file=sys.stderr)
@@ -222,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_ALARM if alarms.any else 3
         from sfc_cli.kpi import format_kpis, kpis_from_bag
 
-        kpis = kpis_from_bag(result["bag"], scenario.d90_max_m)
+        kpis = kpis_from_bag(result["bag"], scenario.d90_max_m, result["keyring"])
     except ControllerLost as exc:
         print(f"sfc run: {exc}", file=sys.stderr)
         return EXIT_CONTROLLER_LOST

@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{' -> ' + changes if changes else ''}; seed {scenario.seed}; bag {args.out}", flush=True)
         try:
             run = run_closed_loop(args)
-            results[model] = kpis_from_bag(run["bag"], scenario.d90_max_m)
+            results[model] = kpis_from_bag(run["bag"], scenario.d90_max_m, run["keyring"])
         except (FileNotFoundError, FileExistsError, RuntimeError, TimeoutError) as exc:
             print(f"sfc sweep: {model}: {exc}", file=sys.stderr)
             return 1
