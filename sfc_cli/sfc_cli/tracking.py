@@ -148,6 +148,7 @@ def compare(args, scenario, out_dir: str) -> int:
     """Run the open and the closed loop of ``scenario`` for each seed (``args.seeds``, default the
     scenario's), write the table, JSON and the figure (of the first seed) into ``out_dir``."""
     from sfc_bags.analyze import load_tables
+    from sfc_cli.authenticated import bag_filter
     from sfc_cli.kpi import applied_warnings, kpis_from_bag
     from sfc_cli.run import run_closed_loop
 
@@ -167,8 +168,8 @@ def compare(args, scenario, out_dir: str) -> int:
                   f"d50 target {target * 1e6:.0f} um; bag {args.out}", flush=True)
             try:
                 run = run_closed_loop(args)
-                kpis = kpis_from_bag(run["bag"], scenario.d90_max_m)
-                tabs = load_tables(run["bag"], only=TRACKING_TOPICS)
+                kpis = kpis_from_bag(run["bag"], scenario.d90_max_m, run["keyring"])
+                tabs = load_tables(run["bag"], only=TRACKING_TOPICS, keep=bag_filter(run["keyring"]))
                 err = tracking_errors(tabs, target)
             except (FileNotFoundError, FileExistsError, RuntimeError, TimeoutError, ValueError) as exc:
                 print(f"sfc sweep: {label}: {exc}", file=sys.stderr)
