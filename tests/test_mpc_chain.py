@@ -98,3 +98,15 @@ def test_chain_gives_the_trees_optimum(kind, solver):
 def test_fatrop_needs_the_chain():
     with pytest.raises(ValueError, match="fatrop needs shooting 'chain'"):
         MpcConfig(solver="fatrop")
+
+
+def test_chain_qp_fits_hpipms_ocp_form():
+    """The QP of the chain's dimensions (the RTI probe of the benchmark) is one hpipm takes with
+    the chain's stage structure, and hpipm's optimum is Ipopt's."""
+    from sfc_mpc_node.mpc.chain import qp_probe
+    art = random_artifact("cqr", seed=3)
+    stages = MultiStageMpc.from_artifact(art, MpcConfig(horizon=4, shooting="chain")).transcription.stages
+    r = qp_probe(stages, repeats=1)
+    assert r["variables"] == sum(stages[0]) + sum(stages[1][:-1])
+    assert r["hpipm"]["iterations"] > 0
+    assert r["hpipm"]["cost"] == pytest.approx(r["ipopt"]["cost"], rel=1e-6)

@@ -21,6 +21,7 @@ difference of its optimum from the default's over the states.  ``--variants`` pi
 them.  docs/mpc_performance.md has the figures.
 
     python -m sfc_mpc_node.mpc.bench [--quick] [--kinds cqr,bll] [--variants chain,fatrop]
+    python -m sfc_mpc_node.mpc.bench --chain-qp [--kinds cqr]   # hpipm vs Ipopt on a chain-sized QP
 """
 from __future__ import annotations
 
@@ -268,13 +269,36 @@ def run(quick: bool = False, kinds=("nn", "cqr", "bll"), log=None,
     return out
 
 
+def chain_qp_main(kinds) -> int:
+    """What one QP on the stacked chain costs a Riccati-based solver (the step an RTI / SQP variant
+    would take per sample): hpipm against Ipopt + MUMPS on a QP of the chain's dimensions."""
+    from .chain import qp_probe
+    for kind in kinds:
+        art, _ = load_model(kind)
+        stages = MultiStageMpc.from_artifact(art, MpcConfig(shooting="chain")).transcription.stages
+        r = qp_probe(stages)
+        print(f"[{kind}] chain QP: {r['variables']} variables, nx {stages[0]}, nu {stages[1][:-1]}")
+        for name in ("hpipm", "ipopt"):
+            v = r[name]
+            print(f"mpc_chain_qp_cpu_ms_{kind}_{name}: {v['cpu_ms']:.1f} ms (cost {v['cost']:.10g}, iterations "
+                  f"{v['iterations']}, status {v['status']})")
+        if r["hpipm"]["iterations"] > 0:
+            print(f"mpc_chain_qp_cpu_ms_per_iteration_{kind}_hpipm: "
+                  f"{r['hpipm']['cpu_ms'] / r['hpipm']['iterations']:.2f} ms")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--kinds", default="nn,cqr,bll")
     ap.add_argument("--variants", default=None,
                     help=f"comma-separated, of {','.join(VARIANTS)} (default: all; none with --quick)")
+    ap.add_argument("--chain-qp", action="store_true",
+                    help="only: hpipm and Ipopt on a QP of the stacked chain's stage dimensions (chain.qp_probe)")
     a = ap.parse_args(argv)
+    if a.chain_qp:
+        return chain_qp_main(tuple(a.kinds.split(",")))
     variants = None if a.variants is None else tuple(v for v in a.variants.split(",") if v)
     for name, value, unit in run(a.quick, tuple(a.kinds.split(",")), log=print, variants=variants):
         print(f"{name}: {value:.6g} {unit}")

@@ -202,3 +202,71 @@ class ChainTranscription(Transcription):
             nxt = tuple(head) + (mid if b == -1 else b, k + 1, i, c)
             src[n] = where.get(nxt, n)
         return src
+
+
+# ----------------------------------------------------------------------------------------------
+# what a structure-exploiting QP solver costs on this chain
+# ----------------------------------------------------------------------------------------------
+def chain_qp(stages, seed: int = 0) -> dict:
+    """A strictly convex QP with the chain's stage dimensions (nx, nu, ng per stage; the terminal
+    stage's controls dropped, as hpipm's OCP form has none): dense random A_k, B_k (gap closing
+    x_{k+1} = A_k x_k + B_k u_k + c), positive definite stage Hessians, controls in [-1, 1], ng_k
+    rows C_k x_k + D_k u_k <= 5.  A Riccati-based solver's cost depends on these dimensions only,
+    not on the numbers (the real Hessians are indefinite: an RTI variant would need a convexified
+    one as well).  Returns the conic's inputs and the structure options."""
+    nx, nu, ng = list(stages[0]), list(stages[1][:-1]) + [0], list(stages[2])
+    N = len(nx) - 1
+    rng = np.random.default_rng(seed)
+    sizes = [nx[k] + nu[k] for k in range(N + 1)]
+    off = np.concatenate([[0], np.cumsum(sizes)])
+    nv = int(off[-1])
+    H = np.zeros((nv, nv))
+    lbx, ubx = np.full(nv, -np.inf), np.full(nv, np.inf)
+    rows, lba, uba = [], [], []
+    for k in range(N + 1):
+        o, n = int(off[k]), sizes[k]
+        M = rng.normal(size=(n, n))
+        H[o:o + n, o:o + n] = M @ M.T / max(n, 1) + np.eye(n)
+        lbx[o + nx[k]:o + n], ubx[o + nx[k]:o + n] = -1.0, 1.0
+        if k < N:
+            r = np.zeros((nx[k + 1], nv))
+            r[:, o:o + n] = -rng.normal(size=(nx[k + 1], n)) * 0.3 / np.sqrt(max(n, 1))
+            r[:, o + n:o + n + nx[k + 1]] = np.eye(nx[k + 1])
+            rows.append(r)
+            lba += [0.1] * nx[k + 1]
+            uba += [0.1] * nx[k + 1]
+        if ng[k]:
+            r = np.zeros((ng[k], nv))
+            r[:, o:o + n] = rng.normal(size=(ng[k], n))
+            rows.append(r)
+            lba += [-np.inf] * ng[k]
+            uba += [5.0] * ng[k]
+    A = ca.sparsify(ca.DM(np.vstack(rows)))
+    Hs = ca.sparsify(ca.DM(H))
+    args = {"h": Hs, "g": rng.normal(size=nv), "a": A, "lba": lba, "uba": uba, "lbx": lbx, "ubx": ubx}
+    return {"args": args, "structure": {"N": N, "nx": nx, "nu": nu, "ng": ng}}
+
+
+def qp_probe(stages, repeats: int = 3, iter_max: int = 200) -> dict:
+    """hpipm (CasADi's conic with the OCP structure) and Ipopt + MUMPS on :func:`chain_qp` of
+    ``stages``, one after the other: name -> CPU ms (min over ``repeats``), cost, iterations, status."""
+    import time
+    qp = chain_qp(stages)
+    sp = {"h": qp["args"]["h"].sparsity(), "a": qp["args"]["a"].sparsity()}
+    solvers = {"hpipm": ca.conic("hpipm", "hpipm", sp, {**qp["structure"], "error_on_fail": False,
+                                                        "hpipm": {"iter_max": int(iter_max)}}),
+               "ipopt": ca.conic("ipopt", "nlpsol", sp, {"nlpsol": "ipopt", "error_on_fail": False, "nlpsol_options": {
+                   "ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False}})}
+    out = {}
+    for name, S in solvers.items():
+        best, cost = np.inf, np.nan
+        for _ in range(repeats):
+            t0 = time.process_time()
+            r = S(**qp["args"])
+            best = min(best, time.process_time() - t0)
+            cost = float(r["cost"])
+        st = S.stats()
+        out[name] = {"cpu_ms": best * 1e3, "cost": cost, "iterations": int(st.get("iter_count", -1)),
+                     "status": str(st.get("return_status", ""))}
+    out["variables"] = qp["args"]["h"].size1()
+    return out
