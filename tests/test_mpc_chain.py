@@ -110,3 +110,25 @@ def test_chain_qp_fits_hpipms_ocp_form():
     assert r["variables"] == sum(stages[0]) + sum(stages[1][:-1])
     assert r["hpipm"]["iterations"] > 0
     assert r["hpipm"]["cost"] == pytest.approx(r["ipopt"]["cost"], rel=1e-6)
+
+
+def test_stage_order_permutation_gives_the_same_solution():
+    """The tree's NLP permuted into stage order (the benchmark's --stage-order probe) is the same
+    problem: from the same inputs Ipopt reaches the same point."""
+    from sfc_mpc_node.mpc.chain import permuted_solver, stage_order
+    art = random_artifact("cqr", seed=3)
+    mpc = MultiStageMpc.from_artifact(art, MpcConfig(horizon=4))
+    px, pg = stage_order(mpc.transcription)
+    assert sorted(px) == list(range(mpc.n_variables)) and sorted(pg) == list(range(mpc.n_constraints))
+    assert list(px[:3]) == list(mpc.transcription.xi.z[0, 0])          # u_0 first
+    st = steady_history(art)
+    p = mpc.param_vector(st)
+    x0 = mpc.initial_guess(np.broadcast_to(mpc.scale_u(st.u_history[0, :3]), (3, 4, 3)), p)
+    args = {"x0": x0, "p": p, "lbx": mpc.lbx, "ubx": mpc.ubx, "lbg": mpc.lbg, "ubg": mpc.ubg}
+    a = mpc._solver(**args)
+    perm = permuted_solver(mpc, px, pg)
+    b = perm(**{k: (v[px] if k in ("x0", "lbx", "ubx") else v[pg] if k in ("lbg", "ubg") else v)
+                for k, v in args.items()})
+    assert mpc._solver.stats()["success"] and perm.stats()["success"]
+    assert float(b["f"]) == pytest.approx(float(a["f"]), rel=1e-9)
+    assert np.allclose(np.asarray(b["x"]).ravel()[np.argsort(px)], np.asarray(a["x"]).ravel(), atol=1e-7)

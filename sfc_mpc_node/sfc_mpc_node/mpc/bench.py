@@ -22,6 +22,7 @@ them.  docs/mpc_performance.md has the figures.
 
     python -m sfc_mpc_node.mpc.bench [--quick] [--kinds cqr,bll] [--variants chain,fatrop]
     python -m sfc_mpc_node.mpc.bench --chain-qp [--kinds cqr]   # hpipm vs Ipopt on a chain-sized QP
+    python -m sfc_mpc_node.mpc.bench --stage-order [--kinds cqr]  # the tree's NLP permuted into stage order
 """
 from __future__ import annotations
 
@@ -269,6 +270,71 @@ def run(quick: bool = False, kinds=("nn", "cqr", "bll"), log=None,
     return out
 
 
+class _Recorder:
+    """Stands in for a solver: calls it and keeps every call's inputs."""
+
+    def __init__(self, solver):
+        self.solver, self.calls = solver, []
+
+    def __call__(self, **args):
+        self.calls.append({k: np.array(v, dtype=float, copy=True) for k, v in args.items()})
+        return self.solver(**args)
+
+    def stats(self):
+        return self.solver.stats()
+
+
+def stage_order_main(kinds, n_states: int = 20, repeats: int = 3) -> int:
+    """Does the variable order alone matter to Ipopt + MUMPS?  The default NLP and the same NLP
+    permuted into stage order (chain.stage_order, no copies) solved from the SAME inputs (those of
+    the default's warm-started benchmark sequence), interleaved; CPU ms median, min over repeats."""
+    from .chain import permuted_solver, stage_order
+    _quiet()
+    for kind in kinds:
+        art, _ = load_model(kind)
+        mpc = MultiStageMpc.from_artifact(art, MpcConfig(deadline_s=3600.0))
+        rec = _Recorder(mpc._solver)
+        mpc._solver = rec
+        closed_loop_states(art, mpc, n_states)
+        mpc._solver = rec.solver
+        px, pg = stage_order(mpc.transcription)
+        perm = permuted_solver(mpc, px, pg)
+        order = {"x0": px, "lbx": px, "ubx": px, "lam_x0": px, "lbg": pg, "ubg": pg, "lam_g0": pg}
+        pargs = [{k: (v[order[k]] if k in order else v) for k, v in a.items()} for a in rec.calls]
+        cpu = {"default": [], "stage order": []}
+        rest = {"default": [], "stage order": []}         # wall ms per solve outside the NLP functions
+        dj = dx = 0.0
+        iters = {"default": 0, "stage order": 0}
+        for _ in range(repeats):
+            t = {"default": [], "stage order": []}
+            for a, b in zip(rec.calls, pargs):
+                for name, S, arg in (("default", rec.solver, a), ("stage order", perm, b)):
+                    c0, w0 = time.process_time(), time.perf_counter()
+                    r = S(**arg)
+                    t[name].append(time.process_time() - c0)
+                    st = S.stats()
+                    fn = sum(v for k, v in st.items() if k.startswith("t_wall_nlp"))
+                    rest[name].append((time.perf_counter() - w0 - fn) * 1e3)
+                    iters[name] += int(st["iter_count"])
+                    if name == "default":
+                        fa, xa = float(r["f"]), np.asarray(r["x"]).ravel()
+                    else:
+                        xb = np.asarray(r["x"]).ravel()[np.argsort(px)]
+                        dj = max(dj, abs(float(r["f"]) - fa) / max(1.0, abs(fa)))
+                        dx = max(dx, float(np.max(np.abs(xb - xa))))
+            for name in cpu:
+                cpu[name].append(float(np.median(t[name])) * 1e3)
+        d, s_ = min(cpu["default"]), min(cpu["stage order"])
+        print(f"[{kind}] {len(rec.calls)} solves x {repeats}, load {os.getloadavg()[0]:.1f}: iterations default "
+              f"{iters['default'] // repeats}, stage order {iters['stage order'] // repeats}; max |dJ|/|J| {dj:.1e}, "
+              f"max |dx| {dx:.1e}")
+        print(f"mpc_stage_order_cpu_ms_median_{kind}: {s_:.2f} ms (default {d:.2f} ms, ratio {s_ / d:.3f})")
+        ra, rb = float(np.median(rest["default"])), float(np.median(rest["stage order"]))
+        print(f"mpc_stage_order_ipopt_part_ms_median_{kind}: {rb:.2f} ms (default {ra:.2f} ms, ratio {rb / ra:.3f}; "
+              f"wall outside the NLP functions: MUMPS, Ipopt, the interface)")
+    return 0
+
+
 def chain_qp_main(kinds) -> int:
     """What one QP on the stacked chain costs a Riccati-based solver (the step an RTI / SQP variant
     would take per sample): hpipm against Ipopt + MUMPS on a QP of the chain's dimensions."""
@@ -296,7 +362,11 @@ def main(argv=None) -> int:
                     help=f"comma-separated, of {','.join(VARIANTS)} (default: all; none with --quick)")
     ap.add_argument("--chain-qp", action="store_true",
                     help="only: hpipm and Ipopt on a QP of the stacked chain's stage dimensions (chain.qp_probe)")
+    ap.add_argument("--stage-order", action="store_true",
+                    help="only: Ipopt on the default NLP and on it permuted into stage order, same inputs")
     a = ap.parse_args(argv)
+    if a.stage_order:
+        return stage_order_main(tuple(a.kinds.split(",")))
     if a.chain_qp:
         return chain_qp_main(tuple(a.kinds.split(",")))
     variants = None if a.variants is None else tuple(v for v in a.variants.split(",") if v)

@@ -270,3 +270,53 @@ def qp_probe(stages, repeats: int = 3, iter_max: int = 200) -> dict:
                      "status": str(st.get("return_status", ""))}
     out["variables"] = qp["args"]["h"].size1()
     return out
+
+
+# ----------------------------------------------------------------------------------------------
+# the tree's own NLP in stage order (a permutation, no copies)
+# ----------------------------------------------------------------------------------------------
+def stage_order(tr: Transcription):
+    """Permutations (of the variables, of the constraints) that put the tree's NLP in stage order:
+    u_0, then per step j = 1..N the branches' ys_{b,j}, z_{b,j}, e_{b,j}; the model rows of step j
+    - 1 and the d90 rows of step j.  ``x_new = x[px]``, ``g_new = g[pg]``."""
+    xi, gi = tr.xi, tr.gi
+    px = list(xi.z[0, 0])
+    pg = []
+    for j in range(1, tr.horizon + 1):
+        for b in range(tr.n_branches):
+            px += list(xi.y[b, j - 1])
+            if j < tr.horizon:
+                px += list(xi.z[b, j])
+            px.append(int(xi.e[b, j - 1]))
+            pg += list(gi.dyn[b, j - 1])
+            pg.append(int(gi.d90[b, j - 1]))
+    px, pg = np.array(px, dtype=int), np.array(pg, dtype=int)
+    if sorted(px) != list(range(tr.n_x)) or sorted(pg) != list(range(tr.n_g)):
+        raise ValueError("stage_order: multiple shooting only (every variable and row once)")
+    return px, pg
+
+
+def permuted_solver(mpc, px: np.ndarray, pg: np.ndarray):
+    """The default solver's NLP, derivatives and options with the variables and constraints
+    permuted (``px``, ``pg``): Ipopt + MUMPS on the same problem in another order."""
+    tr = mpc.transcription
+    x, p = tr.nlp["x"], tr.nlp["p"]
+    xs = ca.MX.sym("xs", tr.n_x)
+    inv = np.argsort(px)
+    xo = xs[[int(v) for v in inv]]
+    fg = ca.Function("fg", [x, p], [tr.nlp["f"], tr.nlp["g"]])
+    f, g = fg(xo, p)
+    nlp = {"x": xs, "p": p, "f": f, "g": g[[int(v) for v in pg]]}
+    opts = mpc._solver_options()
+    if mpc._custom:
+        lf, lg = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", tr.n_g)
+        J = mpc._custom["jac_g"](xo, p)[1]
+        rows, cols = [int(v) for v in pg], [int(v) for v in px]
+        opts["jac_g"] = ca.Function("nlp_jac_g", [xs, p], [nlp["g"], J[rows, cols]], ["x", "p"], ["g", "jac_g_x"])
+        lgo = ca.MX.zeros(tr.n_g)
+        lgo[[int(v) for v in pg]] = lg
+        H = mpc._custom["hess_lag"](xo, p, lf, lgo)
+        Hf = H + H.T - ca.diag(ca.diag(H))
+        opts["hess_lag"] = ca.Function("nlp_hess_l", [xs, p, lf, lg], [ca.triu(Hf[cols, cols])],
+                                       ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+    return ca.nlpsol("sfc_mpc_stage_order", "ipopt", nlp, opts)
