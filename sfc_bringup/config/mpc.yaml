@@ -50,8 +50,8 @@ sfc_mpc_node:
     safe_q_tm_m3s: 1.0e-05                  # 600 mL/min
     safe_q_air_m3s: 3.3333333333333335e-07  # 20 mL/min
     # --- solver (defaults: the fastest robust configuration measured by sfc_mpc_node.mpc.bench)
-    solver: ipopt                           # ipopt | sqpmethod (qrqp QP solver)
-    shooting: multiple                      # multiple | lifted | single
+    solver: ipopt                           # ipopt | sqpmethod (qrqp QP solver) | fatrop (needs shooting: chain)
+    shooting: multiple                      # multiple | lifted | single | chain (the tree as one stage-wise chain)
     hessian: exact                          # exact | limited-memory
     structured_derivatives: true            # exact Jacobian / Hessian assembled from the network structure
     expand: true                            # expand the NLP to one SX graph (fast evaluation, slower build)
