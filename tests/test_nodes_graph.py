@@ -393,6 +393,11 @@ def test_realtime_mode_free_runs(ros_available, graph, steady_file):
     try:
         pr.spin_until(lambda: len(pr.msgs["/sfc/plant/outlet"]) >= 16, 30.0, "16 outlets")
         pr.spin_for(0.5)
+        # the /clock samples so far; then the outlets a while longer: a clock sample can be taken
+        # before the outlet published ahead of it (two readers), so every outlet that precedes a
+        # clock checked below must be in (seen at load 7: clock 2390.97 s, outlet 2390 s not yet)
+        n_clock = len(pr.msgs["/clock"])
+        pr.spin_for(2.0)
     finally:
         pr.close()
     stop_clean(p)
@@ -405,7 +410,7 @@ def test_realtime_mode_free_runs(ros_available, graph, steady_file):
     factor = (stamps[-1] - stamps[0]) / (arrivals[-1] - arrivals[0])
     assert math.isfinite(factor) and factor > 0, factor
     # /clock: monotone, also between the samples (interpolated), never ahead of the next sample
-    clocks = np.array([t_of(c.clock) for c in pr.msgs["/clock"]])
+    clocks = np.array([t_of(c.clock) for c in pr.msgs["/clock"][:n_clock]])
     assert np.all(np.diff(clocks) >= 0)
     between = clocks[~np.isin(np.round(clocks, 6), np.round(stamps, 6))]
     assert between.size > 0 and clocks.max() <= stamps.max() + 50.0 + 1e-6
