@@ -14,6 +14,7 @@ from conftest import ROOT
 from support.fs import fill, tmpfs
 
 from sfc_contract.outputs import OutputError, atomic_file, staged_directory
+from sfc_ros.launcher import default_stop_signals
 
 SFC = os.path.join(ROOT, "bin", "sfc")
 REFERENCE = Path(ROOT) / "bags" / "reference"
@@ -133,10 +134,6 @@ def test_analyze_replaces_an_analysis_but_no_other_directory(tmp_path, capsys):
 
 
 # ------------------------------------------------------------------ interrupted
-def _default_stop_signals() -> None:
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, signal.SIG_DFL)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
@@ -146,7 +143,7 @@ def test_interrupted_simulate_leaves_nothing_at_the_output(tmp_path, schedule, s
     # process has (an ignored signal would stay ignored in the child)
     p = subprocess.Popen([SFC, "simulate", "--inputs", str(schedule), "--output", str(out),
                           "--duration", "5000000", "--no-progress"], stderr=subprocess.PIPE,
-                         text=True, stdin=subprocess.DEVNULL, preexec_fn=_default_stop_signals)
+                         text=True, stdin=subprocess.DEVNULL, preexec_fn=default_stop_signals)
     try:
         end = time.monotonic() + 300                   # a budget against a hang, not a speed
         while not any(f.name.startswith(".long.csv") for f in tmp_path.iterdir()):

@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from sfc_ros.launcher import executable, ros_env
+from sfc_ros.launcher import default_stop_signals, executable, ros_env
 
 pytestmark = pytest.mark.ros
 
@@ -56,9 +56,11 @@ def test_make_reference_stops_cleanly_on_sigint(ros_available, ros_domain, tmp_p
     """SIGINT while it waits for the recorder: exit 130 with one line, no traceback, and the
     recorder it started is gone."""
     out = tmp_path / "ref"
+    # SIGINT at its default in the child: a suite run in the background of a script (CI started with
+    # '&') passes SIGINT ignored, and Python then never raises KeyboardInterrupt (exit 0, not 130)
     p = subprocess.Popen([executable("sfc_testing", "make_reference"), "--out", str(out), "--domain",
                           str(ros_domain)], env=ros_env(ros_domain), stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
+                         stderr=subprocess.PIPE, text=True, preexec_fn=default_stop_signals)
     try:
         deadline = time.monotonic() + 60
         while not (out / "metadata.yaml").exists() and time.monotonic() < deadline:   # the recorder is up

@@ -218,7 +218,7 @@ class Graph:
             popen = subprocess.Popen(cmd, env=ros_env(self.domain_id, **dict(env or {})),
                                      stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                      start_new_session=True,
-                                     preexec_fn=_hold_stop_signals if hold_signals else _default_stop_signals)
+                                     preexec_fn=_hold_stop_signals if hold_signals else default_stop_signals)
         node = NodeProcess(name, popen, log_path)
         self.nodes.append(node)
         return node
@@ -269,11 +269,13 @@ class Graph:
         self.stop()
 
 
-def _default_stop_signals() -> None:
-    """In the child before exec: SIGINT and SIGTERM at their default actions. An ignored signal
-    stays ignored across exec, and a launcher started in the background of a non-interactive shell
-    (``sfc run &`` in a script) or from a process that ignores them would otherwise start nodes
-    that no Ctrl-C, ``ros2 launch`` or ``Graph.stop`` can stop gracefully."""
+def default_stop_signals() -> None:
+    """In the child before exec (``subprocess.Popen(preexec_fn=...)``): SIGINT and SIGTERM at their
+    default actions. An ignored signal stays ignored across exec, and a launcher started in the
+    background of a non-interactive shell (``sfc run &`` in a script, a CI job run with ``&``) or
+    from a process that ignores them would otherwise start nodes that no Ctrl-C, ``ros2 launch`` or
+    ``Graph.stop`` can stop gracefully (a Python program started with SIGINT ignored never raises
+    KeyboardInterrupt). Tests that signal a process they start themselves use it too."""
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_DFL)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})   # nor blocked
@@ -282,7 +284,7 @@ def _default_stop_signals() -> None:
 def _hold_stop_signals() -> None:
     """In the child before exec: SIGINT and SIGTERM at their defaults and blocked (the mask
     survives exec; the node's startup guard unblocks them)."""
-    _default_stop_signals()
+    default_stop_signals()
     signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
 
 
