@@ -46,7 +46,9 @@ def test_recorder_keeps_every_authorized_sample_when_the_flood_takes_the_control
     the genuine setpoint of a step was lost and sfc run ended 'incomplete')."""
     from sfc_cli.bench_bags import measure_flood
 
-    res = measure_flood(12, rate_hz=2000.0, domain_id=ros_domain, workdir=str(tmp_path),
+    # the stall from step 0 on, in a run that goes on for seconds after it (~14 steps a second here):
+    # what is checked is a stall mid-run, not one the run ends in
+    res = measure_flood(100, rate_hz=2000.0, domain_id=ros_domain, workdir=str(tmp_path),
                         rogue_node_name="sfc_mpc_node", stall_recorder_s=2.0)
     assert res["flood_published"] > 5000, res
     assert res["lost_total"] == 0, res

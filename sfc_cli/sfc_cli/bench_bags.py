@@ -81,8 +81,9 @@ def measure_flood(control_steps: int, rate_hz: float = FLOOD_RATE_HZ, domain_id:
                   stall_recorder_s: float = 0.0) -> dict:
     """The closed loop under a setpoint flood (see the module docstring): what the bag lost.
     ``rogue_node_name``: the flood's node name (``sfc_mpc_node``: it takes the controller's);
-    ``stall_recorder_s``: SIGSTOP the recorder that long once, 3 s after the plant started (a
-    recorder stalled by load, while the flood fills its reader)."""
+    ``stall_recorder_s``: SIGSTOP the recorder that long once, right after the plant's step 0 (a
+    recorder stalled by load mid-run, while the flood fills its reader; started by the run's
+    progress, not a wall-clock delay: under the flood the start-up gate can take seconds)."""
     import signal
     import time
 
@@ -115,7 +116,9 @@ def measure_flood(control_steps: int, rate_hz: float = FLOOD_RATE_HZ, domain_id:
             t0 = time.monotonic()
             plant = start("plant")
             if stall_recorder_s > 0:
-                time.sleep(3.0)
+                end = time.monotonic() + 600.0
+                while "step 0 at" not in plant.output() and plant.alive() and time.monotonic() < end:
+                    time.sleep(0.05)
                 rec.send_signal(signal.SIGSTOP)
                 time.sleep(stall_recorder_s)
                 rec.send_signal(signal.SIGCONT)
