@@ -52,12 +52,9 @@ class BagFilter:
         kind = self.topics.get(topic)
         if kind is None:
             return True
-        tag = msg.signer_tag
-        tag = tag.tobytes() if hasattr(tag, "tobytes") else bytes(bytearray(tag))
-        if self.verifier.check(kind, msg, msg.signer_id, msg.signer_sequence, tag) is not None:
+        if self.verifier.verify(kind, msg) is not None:
             self.refused[topic] += 1
             return False
-        self.verifier.accept(kind, msg.signer_id, msg.signer_sequence, tag)
         self.kept[topic] += 1
         return True
 
