@@ -9,8 +9,20 @@ pytestmark = pytest.mark.ros
 FIGURES = {"lockstep_signed_steps_per_10s", "flood_lockstep_steps_per_10s", "flood_lockstep_ratio",
            "flood_invalid_lockstep_steps_per_10s", "flood_rogue_msgs_per_s", "flood_misses",
            "lockstep_signed_all_steps_per_10s", "flood_inputs_lockstep_steps_per_10s",
-           "flood_inputs_lockstep_ratio", "flood_inputs_rogue_msgs_per_s", "loop_auth_sign_us",
+           "flood_inputs_lockstep_ratio_shared_cpus", "flood_inputs_rogue_msgs_per_s", "loop_auth_sign_us",
            "loop_auth_verify_us"}
+#: the input flood from another host (emulated: network namespaces, CPUs of its own), where it can be
+REMOTE_FIGURES = {"lockstep_signed_all_pinned_steps_per_10s", "flood_inputs_lockstep_steps_per_10s",
+                  "flood_inputs_lockstep_ratio", "flood_inputs_rogue_cpu", "flood_inputs_consumers_cpu"}
+
+
+def _remote_or_skip():
+    from sfc_cli import bench_authority
+
+    try:
+        bench_authority.remote_placement()
+    except RuntimeError as exc:
+        pytest.skip(f"an attacker on another host cannot be emulated here: {exc}")
 
 #: offered flood rates [msg/s]: one the consumers refuse with room to spare on a shared 2-core machine
 #: (default suite) and the benchmark's 5000 (slow: refusing 5000 forged samples a second in Python
@@ -30,8 +42,13 @@ def test_bench_authority_reports_its_figures(ros_available):
     from sfc_cli import bench, bench_authority
 
     assert "sfc_cli.bench_authority" in bench.MODULES
+    try:
+        bench_authority.remote_placement()
+        expected = FIGURES | REMOTE_FIGURES
+    except RuntimeError:
+        expected = FIGURES
     rows = bench_authority.run(quick=True)
-    assert {name for name, _, _ in rows} == FIGURES
+    assert {name for name, _, _ in rows} == expected
     for name, value, unit in rows:
         assert isinstance(value, float) and math.isfinite(value) and value >= 0, (name, value)
         assert unit
@@ -59,6 +76,34 @@ def test_input_flooded_all_signed_lockstep_completes_every_step(ros_available, r
                                 lockstep_timeout_s=LOCKSTEP_TIMEOUT_S)
     assert r["steps"] == 30 and r["misses"] == 0, r
     assert r["rogue"]["rate_hz_achieved"] > 0, r["rogue"]
+
+
+@pytest.mark.parametrize("rate", FLOOD_RATES)
+def test_input_flood_from_another_host_completes_every_step(ros_available, ros_domain, rate):
+    """The input flood as from another host (the benchmark's flood_inputs_lockstep_ratio): the rogues in
+    their own network namespace and on their own CPU, the loop's nodes in the other; every step
+    answered, none missed, the forged samples sent."""
+    from sfc_cli import bench_authority
+
+    _remote_or_skip()
+    r = bench_authority.measure(30, input_flood=True, domain_id=ros_domain, rate_hz=rate,
+                                lockstep_timeout_s=LOCKSTEP_TIMEOUT_S, attacker="remote")
+    assert r["steps"] == 30 and r["misses"] == 0, r
+    assert r["rogue"]["rate_hz_achieved"] > 0, r["rogue"]
+    where = r["placement"]
+    loop, rogues = ("plant", "estimator", "responder"), ("rogue_outlet", "rogue_state")
+    assert set(where) == set(loop) | set(rogues), where
+    assert len({where[n]["netns"] for n in loop}) == 1 and len({where[n]["netns"] for n in rogues}) == 1, where
+    assert where["plant"]["netns"] != where["rogue_state"]["netns"], where
+    assert not set(where["plant"]["cpus"]) & set(where["rogue_state"]["cpus"]), where
+    assert all(where[n]["cpus"] == where["plant"]["cpus"] for n in loop), where
+
+
+def test_measure_refuses_an_unknown_attacker_placement():
+    from sfc_cli import bench_authority
+
+    with pytest.raises(ValueError, match="attacker 'elsewhere'"):
+        bench_authority.measure(1, attacker="elsewhere")
 
 
 def test_sign_and_verify_cost_is_measured():
