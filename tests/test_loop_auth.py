@@ -310,6 +310,22 @@ def test_canonical_bytes_read_from_the_wire_equal_those_of_the_decoded_message(r
             assert raw[at + 8:at + 40] == back.signer_tag.tobytes()
             v = la.InputVerifier(dict(keys), {kind: la.PLANT_ID})
             assert v.check(kind, None, c.signer_id, c.sequence, c.tag, canonical=c.canonical) is None
+    # states that carry the names of the one before (the reader reuses what it read of them), at every
+    # alignment of the header before them, and names that differ from the last ones in one byte only
+    names = (["t_pm_k", "d90_m"], ["q_pm_m3s"])
+    for i in range(24):
+        outs, ins = names if i % 5 else (["t_pm_k", "d90_n"], ["q_pm_m3s"])
+        msg = NarxState(step=i, lag=2, output_names=outs, input_names=ins, y_history=doubles(4),
+                        u_history=doubles(2), w_cryst=doubles(1)[0], valid=True)
+        msg.header.frame_id = "f" * (i % 9)
+        signer.sign_msg(la.NARX_STATE, msg)
+        msg.signer_tag = list(msg.signer_tag)
+        raw = serialize_message(msg)
+        back = deserialize_message(raw, NarxState)
+        c = loop_wire.canonical(la.NARX_STATE, raw)
+        assert c.canonical == la.canonical_bytes(la.NARX_STATE, back, back.step, la.msg_stamp_ns(back),
+                                                 back.signer_id, back.signer_sequence), i
+        assert loop_wire.canonical(la.NARX_STATE, raw[:40]) is None                     # truncated in the names
     om = OutletMeasurement(step=1)
     assert loop_wire.canonical(la.OUTLET, b"\x00\x07\x00\x00" + bytes(60)) is None      # not plain CDR
     assert loop_wire.canonical(la.OUTLET, serialize_message(om)[:30]) is None           # truncated

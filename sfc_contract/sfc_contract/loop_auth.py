@@ -30,7 +30,6 @@ that leaves open is in docs/authority.md's threat table.
 from __future__ import annotations
 
 import array
-import hashlib
 import hmac
 import os
 import struct
@@ -169,7 +168,7 @@ def canonical_join(kind: str, step: int, stamp_ns: int, sequence: int, signer_id
 
 def tag(key: bytes, kind: str, msg, step: int, stamp_ns: int, signer_id: str, sequence: int) -> bytes:
     """HMAC-SHA256 of :func:`canonical_bytes` under ``key``."""
-    return hmac.new(key, canonical_bytes(kind, msg, step, stamp_ns, signer_id, sequence), hashlib.sha256).digest()
+    return hmac.digest(key, canonical_bytes(kind, msg, step, stamp_ns, signer_id, sequence), "sha256")
 
 
 def msg_step(kind: str, msg) -> int:
@@ -360,7 +359,7 @@ class InputVerifier:
             return UNKNOWN_SIGNER, f"{kind} signed by {signer_id!r}: no key for it here"
         try:
             if canonical is not None:
-                expected = hmac.new(key, canonical, hashlib.sha256).digest()
+                expected = hmac.digest(key, canonical, "sha256")
             else:
                 step = msg_step(kind, msg) if step is None else step
                 stamp = msg_stamp_ns(msg) if stamp_ns is None else stamp_ns

@@ -282,11 +282,23 @@ def _c_applied(raw, e, n_raw):
     return at, la.APPLIED, stamp, step, sid, seq, tag, d, (1 if held else 0, sequence), (), (source, cid), ()
 
 
+#: the wire bytes of the last NARX state's two name arrays (from their 4-aligned start) and what they
+#: hold: every state of a run carries the same names, so a state whose bytes there are the same (one
+#: comparison) skips the per-string reads (a third of a refused state's parsing)
+_NAMES_SEEN: list = [b"", (), (), ""]
+
+
 def _c_state(raw, e, n_raw):
     stamp, step, off = _wheader(raw, e, n_raw)
     lag, off = _u8(raw, off, n_raw)
-    outs, off = _wstrings(raw, off, e, n_raw)
-    ins, off = _wstrings(raw, off, e, n_raw)
+    start = (off + 3) & -4
+    span, outs, ins, order = _NAMES_SEEN
+    if span and order == e and raw.startswith(span, start):
+        off = start + len(span)
+    else:
+        outs, off = _wstrings(raw, off, e, n_raw)
+        ins, off = _wstrings(raw, off, e, n_raw)
+        _NAMES_SEEN[:] = [raw[start:off], outs, ins, e]
     ky, y, off = _wdoubles_be(raw, off, e, n_raw)
     ku, u, off = _wdoubles_be(raw, off, e, n_raw)
     (w,), off = _wfixed(raw, off, e, n_raw, 1)
