@@ -324,7 +324,11 @@ def _run_input(node, a, report: dict) -> int:
             if now - t0 >= a.duration_s:
                 break
             if now >= next_spin:
-                ex.spin_once(timeout_sec=0.0)
+                # the genuine samples taken straight from the reader, not through the executor (a
+                # spin_once every 2 ms was a fifth of this rogue's CPU; signals are caught either way)
+                if msg_type is not None:
+                    for got in take_queued(sub, raw=True):
+                        keep(got[0])
                 next_spin = now + 0.002
             target = t_sched + i / a.rate_hz
             if target > now:
