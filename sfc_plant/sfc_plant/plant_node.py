@@ -83,6 +83,9 @@ QOS_CLOCK = topics.volatile(topics.PUBLISH_DEPTH)
 DRAIN_BUDGET_S = 0.01
 #: under a flood: poll period of an empty reader within DRAIN_BUDGET_S [s]
 FLOOD_POLL_S = 0.0005
+#: under a flood of forged mode requests: how long one wake-up polls that input at most [s] (short: the
+#: plant's setpoint intake and step timer are not among the inputs polled then; sfc_ros.input_auth)
+MODE_REQUEST_FLOOD_BUDGET_S = 0.005
 
 
 def _kv(pairs):
@@ -126,7 +129,8 @@ class PlantNode(Node):
         self.auth = NodeAuth(self, self.config.authority_keyring_file, la.PLANT_ID,
                              trusted={la.MODE_REQUEST: (MODE_REQUEST, operator)} if op_key else {},
                              watch={topics.CLOCK: self.get_name()},
-                             report_period_s=self.config.authority_report_period_s, extra_keys=op_key)
+                             report_period_s=self.config.authority_report_period_s, extra_keys=op_key,
+                             flood_budget_s=MODE_REQUEST_FLOOD_BUDGET_S)
         self.auth.subscribe(ModeRequest, MODE_REQUEST, self._on_mode_request, topics.volatile(10))
         self._sfc_internal_set = False
         self._unresolved = la.UnresolvedGids()   # /sfc/setpoint publishers whose names are not resolved yet

@@ -27,10 +27,17 @@ from sfc_ros.internals import take_queued
 
 #: samples one take from a reader hands on before the next input is polled
 DRAIN_MAX = 500
-#: under a flood of forged samples: how long one wake-up keeps polling the node's inputs [s], and how
-#: often [s] (NodeAuth.subscribe)
-FLOOD_BUDGET_S = 0.005
-FLOOD_POLL_S = 0.0005
+#: under a flood of forged samples (NodeAuth.subscribe): how long one wake-up keeps polling the node's
+#: inputs at most [s], how often [s], and after how long without a refusal it stops [s]. Each return to
+#: the rclpy executor costs ~0.3-0.5 ms of the node's CPU (its wait set is built anew), so the longer
+#: the budget the less a flood costs: a consumer's CPU under 5000 msg/s of forged samples from another
+#: host, interleaved (docs/authority.md, fourth round): 0.30 core at 5 ms / 0.5 ms, 0.25 at 20 ms /
+#: 1 ms, 0.22 at 50 ms / 1 ms. Within a budget only this NodeAuth's inputs are served (the node's
+#: timers and other subscriptions wait up to the budget): a node whose main work is elsewhere (the
+#: plant: setpoints, the step timer) passes a shorter one
+FLOOD_BUDGET_S = 0.05
+FLOOD_POLL_S = 0.001
+FLOOD_QUIET_S = 0.005
 #: bounds of a report's message / a value
 MAX_MESSAGE_CHARS = 480
 MAX_DETAIL_CHARS = 240
@@ -66,8 +73,9 @@ class NodeAuth:
     def __init__(self, node, keyring_file: str, own_id: Optional[str],
                  trusted: Mapping[str, tuple] = (), watch: Mapping[str, str] = (),
                  report_period_s: float = 1.0, sign: bool = True,
-                 extra_keys: Optional[Mapping[str, bytes]] = None):
+                 extra_keys: Optional[Mapping[str, bytes]] = None, flood_budget_s: float = FLOOD_BUDGET_S):
         self.node = node
+        self.flood_budget_s = float(flood_budget_s)
         self.name = node.get_name()
         self.keyring_file = keyring_file
         trusted = dict(trusted or {})
@@ -118,11 +126,12 @@ class NodeAuth:
         handed on.
 
         Under a flood (this wake-up refused something) the callback does not return to the executor
-        at once: for up to :data:`FLOOD_BUDGET_S` it polls every input this NodeAuth subscribed
-        (:meth:`poll_inputs`) every :data:`FLOOD_POLL_S`, so that forged samples arriving one by one
-        cost one executor wake-up (a few hundred microseconds in rclpy, more than a refusal) per
-        budget instead of one per sample, and a producer's sample on any of the node's inputs is
-        handed on as soon as it is polled. Without refusals it returns at once."""
+        at once: for up to ``flood_budget_s`` (default :data:`FLOOD_BUDGET_S`) it polls every input
+        this NodeAuth subscribed (:meth:`poll_inputs`) every :data:`FLOOD_POLL_S`, while refusals keep
+        coming, so that forged samples arriving one by one cost one executor wake-up (a few hundred
+        microseconds in rclpy, more than a refusal) per budget instead of one per sample, and a
+        producer's sample on any of the node's inputs is handed on as soon as it is polled. Without
+        refusals it returns at once."""
         inp = _Input(msg_type, callback, kind if self.verifier is not None else None, batch)
 
         def on_sample(first):
@@ -162,13 +171,20 @@ class NodeAuth:
         return n
 
     def poll_inputs(self, budget_s: Optional[float] = None) -> None:
-        """Take from every input for ``budget_s`` (default :data:`FLOOD_BUDGET_S`), its readers polled
-        every :data:`FLOOD_POLL_S`; ends early once a whole budget's poll refused nothing."""
-        deadline = time.monotonic() + (FLOOD_BUDGET_S if budget_s is None else budget_s)
+        """Take from every input for up to ``budget_s`` (default: this NodeAuth's ``flood_budget_s``),
+        its readers polled every :data:`FLOOD_POLL_S`; ends early once :data:`FLOOD_QUIET_S` passed
+        without a refusal (the flood is over)."""
+        now = time.monotonic()
+        deadline = now + (self.flood_budget_s if budget_s is None else budget_s)
+        quiet_until = now + FLOOD_QUIET_S
         while True:
+            before = self._refused()
             for inp in self._inputs:
                 self._take(inp)
-            if time.monotonic() + FLOOD_POLL_S > deadline:
+            now = time.monotonic()
+            if self._refused() != before:
+                quiet_until = now + FLOOD_QUIET_S
+            if now + FLOOD_POLL_S > min(deadline, quiet_until):
                 return
             time.sleep(FLOOD_POLL_S)
 
