@@ -111,7 +111,9 @@ def test_inprocess_configs_are_the_nodes_parameter_files_plus_the_scenario(tmp_p
 
     gating = {"startup_min_outlet_subscribers", "startup_min_setpoint_publishers", "startup_timeout_s",
               "startup_min_diagnostics_subscribers", "startup_settle_s", "exit_linger_s",
-              "startup_outlet_subscriber_nodes", "startup_diagnostics_subscriber_nodes"}
+              "startup_outlet_subscriber_nodes", "startup_diagnostics_subscriber_nodes",
+              "startup_state_subscriber_nodes", "startup_min_state_subscribers", "startup_min_setpoint_subscribers",
+              "startup_match_timeout_s"}
     scenario = load_scenario(scenario_file(tmp_path, SWITCH_AFTER)).with_overrides(control_steps=STEPS, seed=7)
     cfg = loop_config(scenario, "bll")
     spec = closed_loop_graph(scenario, "bll", output_dir=str(tmp_path / "bag"))

@@ -45,3 +45,33 @@ def test_one_d90_limit_for_scenarios_and_the_mpc():
     from sfc_mpc_node.mpc import MpcConfig
 
     assert Scenario(name="x").d90_max_m == MpcConfig().d90_max_m == D90_MAX_M == 600e-6
+
+
+def test_the_plant_waits_for_every_listener_by_name_on_the_topics_they_discover_late():
+    """A listener (recorder, bridge) subscribes to /sfc/mpc/diagnostics and the NARX state only once
+    it has discovered their publishers, on a lossy link to another host seconds after they started:
+    step 0 waits for it there by name, as on the outlet (a clean-clone CI run lost every NARX state
+    of a 30 %-loss run when the gate named only the outlet and the diagnostics)."""
+    scenario = load_scenario("case_study_1")
+    gate = closed_loop_graph(scenario, "cqr", live=True).node("plant").parameters
+    assert gate["startup_outlet_subscriber_nodes"] == "sfc_estimator,sfc_recorder,sfc_foxglove"
+    assert gate["startup_diagnostics_subscriber_nodes"] == "sfc_recorder,sfc_foxglove"
+    assert gate["startup_state_subscriber_nodes"] == "sfc_recorder,sfc_foxglove"
+    unrecorded = closed_loop_graph(scenario, "cqr", record=False).node("plant").parameters
+    assert unrecorded["startup_state_subscriber_nodes"] == ""
+
+
+def test_the_estimator_and_the_mpc_wait_for_the_readers_of_their_outputs():
+    """sfc_ros.readiness: the MPC subscribes to the state once the plant and the listeners read its
+    setpoint (the listeners its diagnostics), the estimator to its inputs once the controller and the
+    listeners read its state; the open-loop node has no such wait."""
+    scenario = load_scenario("case_study_1")
+    spec = closed_loop_graph(scenario, "cqr", live=True)
+    assert spec.node("estimator").parameters["startup_min_state_subscribers"] == 3
+    assert spec.node("mpc").parameters["startup_min_setpoint_subscribers"] == 3
+    assert spec.node("mpc").parameters["startup_min_diagnostics_subscribers"] == 2
+    bare = closed_loop_graph(scenario, "cqr", record=False)
+    assert bare.node("estimator").parameters["startup_min_state_subscribers"] == 1
+    assert bare.node("mpc").parameters["startup_min_diagnostics_subscribers"] == 0
+    ol = closed_loop_graph(scenario, "nn", open_loop=True)
+    assert "startup_min_setpoint_subscribers" not in ol.node("open_loop").parameters

@@ -12,5 +12,7 @@ sfc_estimator:
     input_wait_timeout_s: 2.0        # wall s to wait for u_{k-1} and the feed of t_k before publishing anyway
     wait_for_feed_each_sample: true  # the plant publishes the feed every sample; false for feeds on change only
     applied_input_topic: /sfc/plant/applied_setpoint   # /sfc/setpoint for a plant that does not report what it applied
+    startup_min_state_subscribers: 0  # subscribe the inputs once the state has this many matched readers (sfc run: controller + listeners)
+    startup_match_timeout_s: 30.0     # longest wall wait for them
     authority_keyring_file: ""              # own key + the plant's (docs/authority.md); '' = unverified
     authority_plant_id: sfc_plant           # the only producer of outlet, feed, applied setpoint

@@ -17,6 +17,9 @@ sfc_mpc_node:
     authority_estimator_id: sfc_estimator   # the only producer of the NARX state
     authority_plant_id: sfc_plant           # the only producer of the feed
     state_wait_timeout_s: 8.0               # fallback for a step whose only states were forged (docs/authority.md)
+    startup_min_setpoint_subscribers: 0     # subscribe the state once the setpoint has this many matched readers (sfc run: plant + listeners)
+    startup_min_diagnostics_subscribers: 0  # and the diagnostics this many (sfc run: the listeners)
+    startup_match_timeout_s: 30.0           # longest wall wait for them
     # --- horizon and scenario tree
     horizon: 20                             # prediction horizon N [samples of 50 s] (1 .. 200)
     robust_horizon: 1                       # 1: branch once (3 scenarios for cqr / bll); 0: no branching

@@ -34,6 +34,7 @@ sfc_plant:
     startup_min_input_subscribers: 0    # and this many matched on applied_setpoint and feed each
     startup_outlet_subscriber_nodes: ""       # and these nodes (comma-separated) subscribed to the outlet
     startup_diagnostics_subscriber_nodes: ""  # and these to /sfc/mpc/diagnostics (sfc run names its own)
+    startup_state_subscriber_nodes: ""        # and these to /sfc/estimator/narx_state (sfc run names its own)
     startup_timeout_s: 30.0          # longest wall wait for the two conditions above
     startup_settle_s: 0.5            # wall delay after they hold, before step 0
     exit_linger_s: 0.5               # after max_steps: wall time to deliver the last messages

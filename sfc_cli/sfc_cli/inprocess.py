@@ -41,7 +41,8 @@ from sfc_contract.yamlio import load_yaml
 #: the plant node's wall-time gating, unused in lockstep without processes (set to "no wait")
 PLANT_GATING = {"startup_min_outlet_subscribers": 0, "startup_min_setpoint_publishers": 0,
                 "startup_min_diagnostics_subscribers": 0, "startup_settle_s": 0.0,
-                "startup_outlet_subscriber_nodes": "", "startup_diagnostics_subscriber_nodes": ""}
+                "startup_outlet_subscriber_nodes": "", "startup_diagnostics_subscriber_nodes": "",
+                "startup_state_subscriber_nodes": ""}
 #: what only the processes need: sim time, the command authority (nothing crosses a network here)
 PROCESS_ONLY = ("use_sim_time", "authority_key_file")
 

@@ -57,10 +57,11 @@ def plant_startup_gate(listeners=("recorder",), estimator: bool = True,
                        mpc_diagnostics: bool = True) -> Dict[str, Any]:
     """The plant's start-up gate parameters for a loop with the estimator (when ``estimator``), a
     controller and the ``listeners`` (roles that subscribe to every topic: "recorder", "bridge"):
-    step 0 only once the outlet, the estimator's inputs and /sfc/mpc/diagnostics have their readers,
-    counted and by name -- a count alone is also met by a foreign subscriber (a ros2 topic echo, a
-    rogue copying the outlet), and a listener subscribes to /sfc/mpc/diagnostics only once it has
-    discovered the MPC, which under load can come seconds after the MPC started
+    step 0 only once the outlet, the estimator's inputs, /sfc/mpc/diagnostics and (with the
+    estimator) /sfc/estimator/narx_state have their readers, counted and by name -- a count alone is
+    also met by a foreign subscriber (a ros2 topic echo, a rogue copying the outlet), and a listener
+    subscribes to /sfc/mpc/diagnostics or the NARX state only once it has discovered the MPC or the
+    estimator, which under load or across a lossy link can come seconds after it started
     (``mpc_diagnostics`` False: the controller publishes none, e.g. a test's responder). The
     timeouts stay the caller's."""
     names = [NODE_TABLE[r][2] for r in listeners]
@@ -69,6 +70,7 @@ def plant_startup_gate(listeners=("recorder",), estimator: bool = True,
     return dict(startup_min_outlet_subscribers=len(own) + len(names),
                 startup_outlet_subscriber_nodes=",".join(own + names),
                 startup_diagnostics_subscriber_nodes=",".join(diag),
+                startup_state_subscriber_nodes=",".join(names if estimator else []),
                 startup_min_setpoint_publishers=1,
                 startup_min_diagnostics_subscribers=len(diag),
                 # the same readers on the estimator's inputs, matched (on a lossy link to another
@@ -174,12 +176,18 @@ def closed_loop_graph(scenario: Scenario, model_kind: str, *, model_path: str = 
                 authority_key_file=authority_key_file)
     if open_loop:
         ctrl["plan_steps"] = scenario.control_steps
+    else:
+        ctrl.update(startup_min_setpoint_subscribers=1 + len(listeners),
+                    startup_min_diagnostics_subscribers=len(listeners))
     values = {
         "bridge": {"port": int(live_port), "address": live_address},
         # log time = the plant's /clock (as ros2 bag record --use-sim-time): a bag plays in the
         # plant's time, like the live view (sfc_foxglove/README.md, "Which time")
         "recorder": {"output_dir": output_dir, "use_sim_time": True},
-        "estimator": {"use_sim_time": True, "sample_time_s": float(scenario.sample_time_s)},
+        # the estimator and the MPC subscribe what triggers them once the listeners' (and the
+        # controller's, the plant's) readers of their outputs are matched (sfc_ros.readiness)
+        "estimator": {"use_sim_time": True, "sample_time_s": float(scenario.sample_time_s),
+                      "startup_min_state_subscribers": 1 + len(listeners)},
         controller: ctrl,
         "plant": plant,
     }

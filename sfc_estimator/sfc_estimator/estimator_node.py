@@ -38,6 +38,7 @@ try:
     from sfc_ros import topics
     from sfc_ros.input_auth import NodeAuth
     from sfc_ros.params import declare_config
+    from sfc_ros.readiness import WhenMatched
     from sfc_ros.run import run_node
     from sfc_ros.time import from_time_msg, to_time_msg
 except KeyboardInterrupt:  # pragma: no cover - timing dependent
@@ -85,11 +86,17 @@ class EstimatorNode(Node):
             raise ValueError(f"applied_input_topic {self.p_input_topic}: with authority_keyring_file the inputs "
                              f"must be the plant's signed {TOPIC_APPLIED}")
         self.auth = NodeAuth(self, cfg.authority_keyring_file, la.ESTIMATOR_ID, trusted=inputs)
-        # (the subscriptions verify: the callbacks see only what the plant signed)
-        self.auth.subscribe(OutletMeasurement, TOPIC_OUTLET, self._on_outlet, QOS_OUTLET_SUB, kind=la.OUTLET)
-        self.auth.subscribe(FlowSetpoint, self.p_input_topic, self._on_input, QOS_LATCHED_SUB,
-                            kind=la.APPLIED if la.APPLIED in inputs else None)
-        self.auth.subscribe(FeedCondition, TOPIC_FEED, self._on_feed, QOS_LATCHED_SUB, kind=la.FEED)
+
+        def subscribe_inputs():
+            # (the subscriptions verify: the callbacks see only what the plant signed)
+            self.auth.subscribe(OutletMeasurement, TOPIC_OUTLET, self._on_outlet, QOS_OUTLET_SUB, kind=la.OUTLET)
+            self.auth.subscribe(FlowSetpoint, self.p_input_topic, self._on_input, QOS_LATCHED_SUB,
+                                kind=la.APPLIED if la.APPLIED in inputs else None)
+            self.auth.subscribe(FeedCondition, TOPIC_FEED, self._on_feed, QOS_LATCHED_SUB, kind=la.FEED)
+
+        # the inputs once the state's readers are matched (sfc_ros.readiness; at once by default)
+        self._ready = WhenMatched(self, [(TOPIC_STATE, self.pub_state, cfg.startup_min_state_subscribers)],
+                                  cfg.startup_match_timeout_s, subscribe_inputs, clock=self._steady)
         self._timer = self.create_timer(max(cfg.input_wait_timeout_s, 1e-3), self._on_wait_timeout,
                                         clock=self._steady)
         self._timer.cancel()

@@ -146,6 +146,13 @@ class EstimatorConfig:
         True, "wait for a feed message stamped t_k (the plant publishes one every sample); false for "
         "feeds published on change only")
     applied_input_topic: str = param(APPLIED_SETPOINT, "FlowSetpoint topic of the applied inputs")
+    startup_min_state_subscribers: int = param(
+        0, "subscribe the inputs only once the NARX state writer has this many matched readers (the "
+        "controller and the listeners: across a lossy link a late match loses the first states; "
+        "sfc_ros.readiness). 0 = at once", lo=0, hi=1000)
+    startup_match_timeout_s: float = param(
+        30.0, "longest wall wait for startup_min_state_subscribers before subscribing anyway", lo=0.0,
+        hi=3600.0)
     authority_keyring_file: str = param(
         "", "key ring (sfc_contract.loop_auth, mode 0600; docs/authority.md): its own key signs the "
         "NARX state, authority_plant_id's key verifies outlet, feed and applied setpoint before use. "

@@ -23,15 +23,21 @@ QOS_FEED = topics.latched_keep_all()
 
 
 def controller_inputs(node, cfg, on_state: Callable, on_feed: Callable, own_id: Optional[str] = la.MPC_ID,
-                      batch: bool = True) -> Tuple[NodeAuth, object]:
+                      batch: bool = True, state_later: bool = False) -> Tuple[NodeAuth, object]:
     """The NodeAuth of a controller node and its state subscription. ``cfg`` has
     ``authority_keyring_file``, ``authority_estimator_id`` and ``authority_plant_id``; ``own_id``:
     the signer id of what the node signs with its ring (the MPC's diagnostics; None: it signs
     nothing); ``batch``: the verified states of one take come as one list (the MPC answers the
-    newest), else one by one."""
+    newest), else one by one; ``state_later``: the state subscription is left to the caller
+    (:func:`subscribe_state`; the second value is then None)."""
     auth = NodeAuth(node, cfg.authority_keyring_file, own_id, sign=own_id is not None,
                     trusted={la.NARX_STATE: (topics.NARX_STATE, cfg.authority_estimator_id),
                              la.FEED: (topics.FEED, cfg.authority_plant_id)})
-    sub = auth.subscribe(NarxState, topics.NARX_STATE, on_state, QOS_STATE, kind=la.NARX_STATE, batch=batch)
+    sub = None if state_later else subscribe_state(auth, on_state, batch)
     auth.subscribe(FeedCondition, topics.FEED, on_feed, QOS_FEED, kind=la.FEED)
     return auth, sub
+
+
+def subscribe_state(auth: NodeAuth, on_state: Callable, batch: bool = True):
+    """The verified NARX state subscription of a controller (see :func:`controller_inputs`)."""
+    return auth.subscribe(NarxState, topics.NARX_STATE, on_state, QOS_STATE, kind=la.NARX_STATE, batch=batch)

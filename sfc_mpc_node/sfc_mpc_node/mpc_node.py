@@ -36,12 +36,13 @@ try:
     from sfc_contract import loop_auth as la
     from sfc_interfaces.msg import FeedCondition, FlowSetpoint, MpcDiagnostics, NarxState
     from sfc_mpc_node.answer import StateAnswerer
-    from sfc_mpc_node.inputs import controller_inputs
+    from sfc_mpc_node.inputs import controller_inputs, subscribe_state
     from sfc_mpc_node.mpc import MpcConfig
     from sfc_mpc_node.node_config import MpcNodeConfig
     from sfc_ros import topics
     from sfc_ros.authority import setpoint_signer, sign_setpoint
     from sfc_ros.params import declare_config
+    from sfc_ros.readiness import WhenMatched
     from sfc_ros.run import run_node
 except KeyboardInterrupt:  # pragma: no cover - timing dependent
     quiet_exit()
@@ -77,7 +78,17 @@ class MpcNode(Node):
         # diagnostics are signed with the node's own key
         # (sfc_mpc_node.inputs, shared with open_loop_node: the callbacks see only what the
         # estimator / the plant signed; the states of one take come as one list)
-        self.auth, self._state_sub = controller_inputs(self, self.node_cfg, self._on_states, self._on_feed)
+        self.auth, self._state_sub = controller_inputs(self, self.node_cfg, self._on_states, self._on_feed,
+                                                       state_later=True)
+
+        def subscribe():
+            self._state_sub = subscribe_state(self.auth, self._on_states)
+
+        # the state once the setpoint's and the diagnostics' readers are matched (sfc_ros.readiness)
+        nc = self.node_cfg
+        self._ready = WhenMatched(self, [(TOPIC_SETPOINT, self.pub_sp, nc.startup_min_setpoint_subscribers),
+                                         (TOPIC_DIAG, self.pub_diag, nc.startup_min_diagnostics_subscribers)],
+                                  nc.startup_match_timeout_s, subscribe, clock=self.auth.steady_clock)
         # nothing valid: a step whose authenticated feed came, with forged / replayed states refused
         # but no authenticated state for it within state_wait_timeout_s, is answered with the
         # fallback (the step and stamp are the plant's feed's, never a refused sample's)

@@ -41,6 +41,14 @@ class MpcNodeConfig:
         "before use. '' = unverified (development)")
     authority_estimator_id: str = param("sfc_estimator", "the signer id of the only producer of the NARX state")
     authority_plant_id: str = param("sfc_plant", "the signer id of the only producer of the feed")
+    startup_min_setpoint_subscribers: int = param(
+        0, "subscribe the NARX state only once the setpoint writer has this many matched readers (the "
+        "plant and the listeners: across a lossy link a late match loses the first setpoints; "
+        "sfc_ros.readiness). 0 = at once", lo=0, hi=1000)
+    startup_min_diagnostics_subscribers: int = param(
+        0, "and the diagnostics writer this many (the listeners). 0 = at once", lo=0, hi=1000)
+    startup_match_timeout_s: float = param(
+        30.0, "longest wall wait for the startup_min_* readers before subscribing anyway", lo=0.0, hi=3600.0)
     state_wait_timeout_s: float = param(
         8.0, "wall seconds after the plant's authenticated feed of a step without an authenticated NARX "
         "state for it, while forged / replayed states were refused, before the step is answered with the "

@@ -104,6 +104,10 @@ class PlantNodeConfig:
     startup_diagnostics_subscriber_nodes: str = param(
         "", "comma-separated node names that must each have a subscription on /sfc/mpc/diagnostics "
         "before step 0 (the recorder, the bridge). '' = counts only")
+    startup_state_subscriber_nodes: str = param(
+        "", "comma-separated node names that must each have a subscription on /sfc/estimator/narx_state "
+        "before step 0 (the recorder, the bridge: they subscribe once they discovered the estimator, "
+        "across a lossy link to another host seconds after it started). '' = none")
     startup_min_input_subscribers: int = param(
         0, "wait (up to startup_timeout_s) until /sfc/plant/applied_setpoint and /sfc/plant/feed (the "
         "estimator's inputs besides the outlet) each have this many matched subscribers before "

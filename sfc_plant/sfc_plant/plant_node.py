@@ -187,7 +187,8 @@ class PlantNode(Node):
             outlet = 0      # not ready: as if the outlet had no subscriber yet
         missing = (self._missing_subscribers(topics.OUTLET, self.config.startup_outlet_subscriber_nodes)
                    + self._missing_subscribers(topics.MPC_DIAGNOSTICS,
-                                               self.config.startup_diagnostics_subscriber_nodes))
+                                               self.config.startup_diagnostics_subscriber_nodes)
+                   + self._missing_subscribers(topics.NARX_STATE, self.config.startup_state_subscriber_nodes))
         self.loop.on_startup_tick(outlet, publishers, self.count_subscribers(topics.MPC_DIAGNOSTICS), missing)
 
     def _missing_subscribers(self, topic: str, wanted: str) -> list:
