@@ -1,4 +1,4 @@
-"""Subscribe a node's trigger input only once its outputs have their readers (no ROS in the rule).
+"""Subscribe a node's trigger input only once its outputs have their readers.
 
 A volatile writer sends a sample only to the readers it has matched when the sample is written. On a
 lossy link to another host, a reader's endpoint announcement can take seconds to get through (Fast
@@ -32,7 +32,8 @@ def missing_readers(wanted: Sequence[Tuple[str, int, int]]) -> list:
 class WhenMatched:
     """Call ``then()`` once every (topic, publisher, count) of ``outputs`` has ``count`` matched readers,
     or after ``timeout_s`` (with a warning naming what was missing); at once when nothing is wanted.
-    Polls on a steady-clock timer of ``node``."""
+    Polls on a timer of ``node`` on ``clock``, by default a steady clock (a sim-time node has no
+    time before the plant's first /clock, which comes only after this wait)."""
 
     def __init__(self, node, outputs, timeout_s: float, then: Callable[[], None], clock=None):
         self.node, self.then, self.timeout_s = node, then, float(timeout_s)
@@ -43,6 +44,10 @@ class WhenMatched:
         if not self.outputs:
             self._finish([])
             return
+        if clock is None:
+            from rclpy.clock import Clock, ClockType
+
+            clock = Clock(clock_type=ClockType.STEADY_TIME)
         self.timer = node.create_timer(POLL_S, self._tick, clock=clock)
 
     def _tick(self) -> None:
