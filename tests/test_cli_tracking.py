@@ -51,7 +51,11 @@ def test_tracking_scenario_is_the_papers_third_experiment():
     assert check_mapping(OpenLoopNodeConfig, node_keys) == []
     assert check_mapping(MpcConfig, {k: v for k, v in ol.items() if k in MpcConfig.__dataclass_fields__}) == []
     closed = closed_loop_graph(s, "nn", output_dir="/nonexistent/bag").node("mpc").parameters
-    assert dict(closed) == {k: v for k, v in ol.items() if k != "plan_steps"}   # the same experiment
+    # the same experiment; the MPC alone waits for the readers of its outputs (sfc_ros.readiness)
+    waits = {"startup_min_setpoint_subscribers", "startup_min_diagnostics_subscribers"}
+    assert {k: v for k, v in closed.items() if k not in waits} == {k: v for k, v in ol.items() if k != "plan_steps"}
+    assert {k: closed[k] for k in waits} == {"startup_min_setpoint_subscribers": 2,
+                                             "startup_min_diagnostics_subscribers": 1}
     assert spec.node("plant").parameters["lockstep_timeout_s"] >= 180.0
     assert spec.node("plant").parameters["authority_controller"] == "sfc_open_loop"
 
