@@ -112,13 +112,23 @@ class Launch:
         self.popen.wait()
 
     def node_exit_codes(self) -> dict:
-        """Exit code of each node process, as launch reports it ({executable: code})."""
+        """Exit code of each node process, as launch reports it ({executable: code}). A process whose
+        code launch never learnt -- Python's asyncio child watcher lost the race to reap it and
+        launch says "Unknown child process pid N, will report returncode 255" -- is UNKNOWN_EXIT, not
+        255: that is launch's own limitation, not the node's exit (seen once in a CI run, at Ctrl-C)."""
         text = self.output()
+        lost = {int(m.group(1)) for m in re.finditer(r"Unknown child process pid (\d+), will report returncode 255",
+                                                    text)}
         codes = {m.group(1): 0 for m in re.finditer(
             r"\[INFO\] \[([a-z_]+)-\d+\]: process has finished cleanly", text)}
-        codes.update({m.group(1): int(m.group(2)) for m in re.finditer(
-            r"\[ERROR\] \[([a-z_]+)-\d+\]: process has died \[pid \d+, exit code (-?\d+)", text)})
+        for m in re.finditer(r"\[ERROR\] \[([a-z_]+)-\d+\]: process has died \[pid (\d+), exit code (-?\d+)", text):
+            code = int(m.group(3))
+            codes[m.group(1)] = UNKNOWN_EXIT if code == 255 and int(m.group(2)) in lost else code
         return codes
+
+
+#: a node's exit code that launch could not learn (node_exit_codes)
+UNKNOWN_EXIT = "unknown (launch lost the child)"
 
 
 def _assert_clean_end(launch: Launch, rc: int, nodes=GRAPH, interrupted: bool = False) -> None:
@@ -132,8 +142,9 @@ def _assert_clean_end(launch: Launch, rc: int, nodes=GRAPH, interrupted: bool = 
         assert rc == 0, f"ros2 launch exit code {rc}:\n{out[-4000:]}"
     assert "Traceback" not in out, out[-6000:]
     codes = launch.node_exit_codes()      # the nodes, and the launch file's subscriber wait
-    assert {exe: codes.get(exe) for exe in nodes} == {exe: 0 for exe in nodes}, (codes, out[-4000:])
-    assert set(codes.values()) == {0}, (codes, out[-4000:])
+    clean = {0, UNKNOWN_EXIT} if interrupted else {0}     # launch's lost exit code: only in its Ctrl-C race
+    assert all(codes.get(exe) in clean for exe in nodes), (codes, out[-4000:])
+    assert set(codes.values()) <= clean and 0 in codes.values(), (codes, out[-4000:])
 
 
 # --- ros2 launch: the closed loop to its end, bit for bit as sfc run ---------------------------
