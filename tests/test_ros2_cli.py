@@ -156,7 +156,7 @@ def test_ros2_launch_runs_the_closed_loop_bit_for_bit_as_sfc_run(ros2_cli, ros_d
     (every node exit 0, no traceback) and its bag holds the same applied setpoints and outlet
     series, bit for bit, as ``sfc run`` with the same scenario, seed and steps; so do the KPIs
     (solve times aside: wall-clock)."""
-    from sfc_cli.kpi import kpis_from_bag
+    from sfc_experiments.kpi import kpis_from_bag
 
     if steps is None:           # the paper's case study 1 as shipped: 150 steps, its seed
         scenario, launch_args, run_args = "case_study_1", {}, []
@@ -236,33 +236,124 @@ def _tags(entries: dict) -> set:
     return {w for lines in entries.values() for ln in lines for w in ln.split() if w.startswith("!")}
 
 
-def test_launch_ros_writes_the_parameter_files_the_unit_tests_read(ros2_cli, ros_domain, tmp_path):
-    """The real launch_ros, through the launch file (``--launch-prefix`` keeps the files it hands
-    each node) and a launch file with one value of every type, writes exactly the files in
-    tests/data/ that tests/test_params_files.py reads (the authority key's temporary path aside)."""
+PLANT_DICT_LAUNCH = """
+from launch import LaunchDescription
+from launch_ros.actions import Node
+from sfc_contract.graph import closed_loop_graph
+from sfc_contract.scenario import load_scenario
+
+
+def generate_launch_description():
+    plant = closed_loop_graph(load_scenario("case_study_1"), "cqr", authority_key_file="{key}").node("plant")
+    return LaunchDescription([Node(package=plant.package, executable=plant.executable, name=plant.name,
+                                   parameters=[*plant.params_files, dict(plant.parameters)])])
+"""
+
+
+def _capture_env(ros2_cli: dict, tmp_path: Path) -> tuple:
+    """The ``ros2`` environment with --launch-prefix capture.sh's directory and the run's log
+    directory (ROS_LOG_DIR) in ``tmp_path``: (env, capture script, captured files, log root)."""
     capture = tmp_path / "capture.sh"
     capture.write_text(CAPTURE)
     capture.chmod(0o755)
-    out = tmp_path / "files"
+    out, logs = tmp_path / "files", tmp_path / "ros_log"
     out.mkdir()
-    env = {**ros2_cli, "CAPTURE_DIR": str(out)}
-    p = ros2(env, ros_domain, "launch", "sfc_bringup", "sfc_closed_loop.launch.py", "--launch-prefix", capture,
-             timeout=300)
+    return {**ros2_cli, "CAPTURE_DIR": str(out), "ROS_LOG_DIR": str(logs)}, capture, out, logs
+
+
+def _run_dir(logs: Path) -> Path:
+    """The launch's own log directory of the one ``ros2 launch`` under ``logs``, its sfc/ files."""
+    (run,) = [d for d in logs.iterdir() if d.is_dir() and not d.is_symlink()]
+    return run / "sfc"
+
+
+@pytest.mark.parametrize("arguments", [pytest.param({}, id="defaults"),
+                                       pytest.param({"record": "false", "live": "True", "seed": "4",
+                                                     "max_steps": "7"}, id="no_record_live")])
+def test_launch_file_gives_each_node_its_file_then_its_values_from_the_run_log(ros2_cli, ros_domain, tmp_path,
+                                                                                arguments):
+    """Through the launch file (``--launch-prefix`` keeps the files it hands each node, runs no
+    node): each node gets its sfc_bringup/config file, then the values file the launch wrote into
+    its run's log directory (<ROS_LOG_DIR>/<run>/sfc/<role>.yaml, kept) holding exactly
+    closed_loop_graph's values for these arguments; the recorder runs only under record, the
+    bridge only under live (launch's own reading of the booleans), and the plant's gate counts
+    what runs. The run's keys (sfc/keys/: the authority key, one key ring per producer) are gone
+    once every node has exited. Both files pass the nodes' pre-check."""
+    from sfc_contract.graph import closed_loop_graph
+    from sfc_contract.scenario import load_scenario
+    from sfc_contract.yamlio import load_parameter_file
+    from sfc_ros.run import params_file_problem
+
+    env, capture, out, logs = _capture_env(ros2_cli, tmp_path)
+    p = ros2(env, ros_domain, "launch", "sfc_bringup", "sfc_closed_loop.launch.py",
+             *[f"{k}:={v}" for k, v in arguments.items()], "--launch-prefix", capture, timeout=300)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    run = _run_dir(logs)
+    record, live = (arguments.get(k, d).lower() in ("true", "1") for k, d in (("record", "true"), ("live", "false")))
+    exes = {"plant": "plant_node", "estimator": "estimator_node", "mpc": "mpc_node",
+            **({"recorder": "recorder_node"} if record else {}), **({"bridge": "bridge_node"} if live else {})}
+    assert sorted(f.name for f in out.iterdir()) == sorted(
+        [f"{e}.{n}.yaml" for r, e in exes.items() for n in ((1,) if r == "bridge" else (1, 2))])
+    assert sorted(f.name for f in run.iterdir()) == sorted(f"{r}.yaml" for r in exes)   # no keys/ left
+    values = {r: load_parameter_file(run / f"{r}.yaml")["/**"]["ros__parameters"] for r in exes}
+    key = values["plant"]["authority_key_file"]
+    assert key == values["mpc"]["authority_key_file"] == str(run / "keys" / "authority.key")
+    rings = {r: values[r]["authority_keyring_file"] for r in ("plant", "estimator", "mpc")}
+    assert rings == {r: str(run / "keys" / f"{r}.keyring") for r in rings}
+    scenario = load_scenario("case_study_1").with_overrides(
+        seed=int(arguments["seed"]) if "seed" in arguments else None,
+        control_steps=int(arguments["max_steps"]) if "max_steps" in arguments else None)
+    spec = closed_loop_graph(scenario, "cqr", record=record, live=live, authority_key_file=key,
+                             authority_keyrings=rings)
+    assert set(spec.roles) == set(exes)
+    for role, exe in exes.items():
+        want = {k: list(v) if isinstance(v, tuple) else v for k, v in spec.node(role).parameters.items()}
+        assert values[role] == want, role
+        files = [out / f"{exe}.1.yaml"] if role == "bridge" else [out / f"{exe}.1.yaml", out / f"{exe}.2.yaml"]
+        assert files[-1].read_text() == (run / f"{role}.yaml").read_text()
+        if role != "bridge":
+            assert files[0].read_text() == Path(f"{INSTALL}/share/sfc_bringup/config/"
+                                                f"{exe.split('_')[0]}.yaml").read_text()
+        assert params_file_problem(["x", "--ros-args", *[a for f in files for a in ("--params-file", f)]]) is None
+    gate = values["plant"]
+    listeners = (["sfc_recorder"] if record else []) + (["sfc_foxglove"] if live else [])
+    assert gate["startup_outlet_subscriber_nodes"] == ",".join(["sfc_estimator", *listeners])
+    assert gate["seed"] == scenario.seed and gate["max_steps"] == scenario.max_steps
+
+
+def test_launch_file_refuses_what_launch_cannot_read(ros2_cli, ros_domain, tmp_path):
+    """A boolean launch cannot read (record:=yes), a step count that is no integer and a key file
+    that is not there are refused before any node starts, with an error naming the value; no key is
+    left in the run's log directory."""
+    env, capture, out, logs = _capture_env(ros2_cli, tmp_path)
+    missing = tmp_path / "no" / "authority.key"
+    for args, said in ((["record:=yes"], "'yes'"), (["max_steps:=ten"], "max_steps:='ten'"),
+                       ([f"authority_key_file:={missing}"], str(missing))):
+        p = ros2(env, ros_domain, "launch", "sfc_bringup", "sfc_closed_loop.launch.py", *args,
+                 "--launch-prefix", capture, timeout=300)
+        assert p.returncode != 0 and said in p.stdout + p.stderr, (args, p.stdout[-3000:], p.stderr[-3000:])
+        assert not list(out.iterdir()), args
+    assert not [f for f in logs.rglob("*") if f.suffix in (".key", ".keyring")]
+
+
+def test_launch_ros_writes_the_parameter_files_the_unit_tests_read(ros2_cli, ros_domain, tmp_path):
+    """The real launch_ros (``--launch-prefix`` keeps the files it hands each node) writes exactly the
+    files in tests/data/ that tests/test_params_files.py reads: the graph's plant values handed to a
+    launch_ros ``Node`` as a dict (the authority key's temporary path aside), and a launch file with
+    one value of every type."""
+    env, capture, out, _ = _capture_env(ros2_cli, tmp_path)
+    plant_launch = tmp_path / "plant_dict.launch.py"
+    plant_launch.write_text(PLANT_DICT_LAUNCH.format(key=tmp_path / "authority.key"))
+    p = ros2(env, ros_domain, "launch", plant_launch, "--launch-prefix", capture, timeout=300)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     # the plant's file as tests/data has it: the same tags and, parameter by parameter, the same
-    # lines (the temporary key path aside; a parameter the graph has added or dropped since the
-    # copy was taken does not matter)
+    # lines (the key path aside; a parameter the graph has added or dropped since the copy was
+    # taken does not matter)
     got = _yaml_entries((out / "plant_node.2.yaml").read_text())
     want = _yaml_entries(Path(f"{ROOT}/tests/data/launch_ros_params_plant.yaml").read_text())
     assert _tags(got) == _tags(want) == {"!!python/tuple"}
     common = (set(got) & set(want)) - {"authority_key_file"}
     assert len(common) >= 10 and {k: got[k] for k in common} == {k: want[k] for k in common}
-    for exe in GRAPH:        # the node's file from sfc_bringup/config, then launch_ros' own
-        assert (out / f"{exe}.1.yaml").read_text() == Path(f"{INSTALL}/share/sfc_bringup/config/"
-                                                           f"{exe.split('_')[0]}.yaml").read_text()
-        from sfc_ros.run import params_file_problem
-        assert params_file_problem(["x", "--ros-args", "--params-file", out / f"{exe}.1.yaml",
-                                    "--params-file", out / f"{exe}.2.yaml"]) is None
 
     launch_file = tmp_path / "all_types.launch.py"
     launch_file.write_text(ALL_TYPES_LAUNCH.format(capture=capture))

@@ -1,115 +1,202 @@
 """The closed loop on a full ROS 2 Jazzy install: plant, estimator, multi-stage MPC and recorder.
 
     ros2 launch sfc_bringup sfc_closed_loop.launch.py scenario:=case_study_1 model_kind:=cqr
-
-Arguments:
-  scenario          a scenario name (sfc_bringup/scenarios/<name>.yaml) or a YAML path
-                    (default case_study_1, the same file `sfc run` reads)
-  model_kind        nn | cqr | bll: the MPC's surrogate
-  seed              plant seed ('' = the scenario's)
-  max_steps         control steps ('' = the scenario's)
-  record            true | false: run sfc_bags' recorder_node (default true)
-  output_dir        bag directory for the recorder ('' = bags/runs/run_<UTC time>)
-  live, live_port   true: also start the Foxglove bridge on that port (ws://localhost:8765)
-  plant_params, estimator_params, mpc_params, recorder_params: the node parameter files
-                    (default: share/sfc_bringup/config/<node>.yaml)
-  authority_key_file  the deployment's command authority key (docs/authority.md: hex, mode 0600),
-                    given to the plant and the MPC; 'auto' (default) makes a fresh random key for
-                    this launch in a new private temporary directory. The command authority is
-                    always on: '' is refused (run the nodes by hand for an unauthenticated test).
-                    The plant, estimator and MPC get fresh key rings per launch (producer
-                    authentication of the loop's messages) in another new private directory.
+    ros2 launch sfc_bringup sfc_closed_loop.launch.py --show-args      # every argument, described
 
 The graph -- which nodes, their parameter files, the scenario's values on top, the end of the
 run -- is sfc_contract.graph.closed_loop_graph's, the same specification `sfc run` and the
-in-process runner use. The plant owns /clock; every other node runs on sim time. The plant waits
-for the MPC's setpoint publisher, for its outlet subscribers (the estimator, the recorder and the
-bridge) and for the recorder's subscription to the MPC's diagnostics before it publishes step 0,
-then runs in lockstep; when it has published its last step the launch shuts down (the recorder
-finalises its bag on the shutdown's SIGINT).
+in-process runner use. In this file:
+
+* every argument is a ``DeclareLaunchArgument`` with its description (:data:`ARGUMENTS`);
+* every node of the graph is a launch_ros ``Node`` of this description; the recorder runs under
+  ``IfCondition(record)``, the Foxglove bridge under ``IfCondition(live)``, and the plant's start-up
+  gate counts them from the same two conditions (launch's own reading of a boolean: true / false /
+  1 / 0, anything else is launch's error);
+* :class:`ClosedLoopValues` -- one action, run once before the nodes -- reads the scenario,
+  provisions the run's keys and writes each node's values (the scenario's and the graph's, on top
+  of its parameter file) into the run's log directory (``ros2 launch``'s own,
+  ``<ROS_LOG_DIR>/<launch run>/sfc/``):
+
+  - ``sfc/<role>.yaml``: the values file each node is given after its parameter file; kept on
+    purpose, the record of what each node ran with (no secret in it: key files by path only);
+  - ``sfc/keys/`` (mode 0700): ``authority.key`` (with ``authority_key_file:=auto``) and one key
+    ring per producer (``plant``, ``estimator``, ``mpc``: ``<role>.keyring``, mode 0600, fresh per
+    launch); removed once every node of the run has exited (they read them at start-up; nothing
+    after the run needs them). Only a launch killed outright (SIGKILL) leaves them there.
+
+The plant owns /clock; every other node runs on sim time. The plant waits for the MPC's setpoint
+publisher, for its outlet subscribers (the estimator, the recorder and the bridge) and for the
+recorder's subscription to the MPC's diagnostics before it publishes step 0, then runs in lockstep;
+when it has published its last step the launch shuts down (the recorder finalises its bag on the
+shutdown's SIGINT).
 """
 import os
-import tempfile
+import shutil
+from numbers import Integral, Real
 
+import yaml
 from ament_index_python.packages import get_package_share_directory
-from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
+from launch import Action, LaunchDescription
+from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler
+from launch.conditions import IfCondition
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
+from launch.logging import launch_config
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from sfc_contract.authority import create_key_file, load_key
-from sfc_contract.graph import NODE_TABLE, closed_loop_graph
+from sfc_contract.graph import NODE_TABLE, START_ORDER, closed_loop_graph
 from sfc_contract.loop_auth import provision_keyrings
 from sfc_contract.scenario import DEFAULT_SCENARIO, load_scenario
 
 #: the roles whose parameter file is a launch argument <role>_params
 FILE_ROLES = ("plant", "estimator", "mpc", "recorder")
+#: the roles of the closed loop this file starts, in the graph's start order (no open loop here)
+ROLES = tuple(r for r in START_ORDER if r != "open_loop")
+#: the launch configuration that holds a role's values file (set by ClosedLoopValues)
+VALUES = "sfc_values_{}"
+#: the sub-directory of the launch's log directory with the run's files, and its keys
+RUN_SUBDIR, KEYS_SUBDIR = "sfc", "keys"
 
 
 def _config(name):
     return os.path.join(get_package_share_directory("sfc_bringup"), "config", name)
 
 
-def _authority_key(value: str) -> str:
-    """The key file of the launch argument authority_key_file ('auto': a fresh one)."""
-    if value == "auto":
-        return create_key_file(os.path.join(tempfile.mkdtemp(prefix="sfc-authority-"), "authority.key"))
-    if not value:
-        raise RuntimeError("authority_key_file:='' : the launch file always runs with the command authority "
-                           "on; give a key file or 'auto' (docs/authority.md)")
-    load_key(value)          # fail here, naming the file, not in two nodes
-    return value
+#: (name, default, description) of every launch argument
+ARGUMENTS = (
+    ("scenario", DEFAULT_SCENARIO,
+     "scenario name (sfc_bringup/scenarios/<name>.yaml) or a YAML path; the file `sfc run` reads"),
+    ("model_kind", "cqr", "surrogate of the MPC: nn | cqr | bll"),
+    ("seed", "", "plant seed ('' = the scenario's)"),
+    ("max_steps", "", "control steps ('' = the scenario's)"),
+    ("record", "true", "true | false: record every topic with sfc_bags' recorder_node"),
+    ("output_dir", "", "bag directory of the recorder ('' = bags/runs/run_<UTC time>)"),
+    ("live", "false", "true | false: also start the Foxglove bridge (sfc_foxglove bridge_node)"),
+    ("live_port", "8765", "port of the Foxglove bridge (ws://127.0.0.1:<port>)"),
+    ("authority_key_file", "auto",
+     "command authority key of the plant and the MPC (docs/authority.md: hex, mode 0600); 'auto' = a "
+     "fresh key for this launch in the run's log directory, removed when the run is over; '' is "
+     "refused (the command authority is always on)"),
+) + tuple((f"{role}_params", _config(NODE_TABLE[role][3]), f"{role} node parameter file")
+          for role in FILE_ROLES)
+
+RECORD = IfCondition(LaunchConfiguration("record"))
+LIVE = IfCondition(LaunchConfiguration("live"))
+#: the roles started only under a condition (the others always)
+CONDITIONS = {"recorder": RECORD, "bridge": LIVE}
 
 
-def _graph(context):
-    arg = {name: LaunchConfiguration(name).perform(context) for name in
-           ("scenario", "model_kind", "seed", "max_steps", "record", "output_dir", "live", "live_port",
-            "authority_key_file") + tuple(f"{role}_params" for role in FILE_ROLES)}
-    scenario = load_scenario(arg["scenario"]).with_overrides(
-        seed=int(arg["seed"]) if arg["seed"] else None,
-        control_steps=int(arg["max_steps"]) if arg["max_steps"] else None)
-    spec = closed_loop_graph(
-        scenario, arg["model_kind"], output_dir=arg["output_dir"],
-        record=arg["record"].lower() == "true", live=arg["live"].lower() == "true",
-        live_port=int(arg["live_port"]), authority_key_file=_authority_key(arg["authority_key_file"]),
-        params_files={role: arg[f"{role}_params"] for role in FILE_ROLES},
-        # producer authentication (docs/authority.md): fresh key rings per launch, one per node,
-        # mode 0600, in a new private directory
-        authority_keyrings=provision_keyrings(tempfile.mkdtemp(prefix="sfc-keyrings-")))
-    actions, end = [], None
-    for node in spec.nodes:
-        action = Node(package=node.package, executable=node.executable, name=node.name, output="screen",
-                      parameters=[*node.params_files, dict(node.parameters)])
-        actions.append(action)
-        if node.role == spec.end_role:
-            end = action
-    actions.append(RegisterEventHandler(OnProcessExit(
-        target_action=end, on_exit=[EmitEvent(event=Shutdown(reason=f"{NODE_TABLE[spec.end_role][2]} finished"))])))
-    return actions
+def _int_or_none(name: str, text: str):
+    if not text:
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f"launch argument {name}:={text!r}: an integer or '' (the scenario's)") from None
+
+
+def _parameter_value(value):
+    """A node parameter as a parameter file holds it: Python scalars; a list of one element type
+    (ints among floats become floats, as ROS arrays are homogeneous)."""
+    if isinstance(value, (list, tuple)) or type(value).__name__ == "ndarray":
+        items = [_parameter_value(v) for v in value]
+        if any(isinstance(v, float) for v in items) and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in items):
+            items = [float(v) for v in items]
+        return items
+    if isinstance(value, bool) or type(value).__name__ == "bool_":
+        return bool(value)
+    if isinstance(value, Integral):
+        return int(value)
+    if isinstance(value, Real):
+        return float(value)
+    if isinstance(value, (str, os.PathLike)):
+        return os.fspath(value)
+    raise TypeError(f"{value!r} ({type(value).__name__}) cannot be a node parameter")
+
+
+def write_values_file(path: str, values) -> str:
+    """``values`` as a ROS 2 parameter file for any node (``/**: ros__parameters:``). An empty list
+    is left out: ROS reads ``[]`` as not set, which leaving it out says as well."""
+    body = {}
+    for key, value in values.items():
+        value = _parameter_value(value)
+        if value != []:
+            body[key] = value
+    with open(path, "x") as fh:
+        yaml.safe_dump({"/**": {"ros__parameters": body}}, fh, default_flow_style=None, sort_keys=False)
+    return path
+
+
+class ClosedLoopValues(Action):
+    """Runs once, before the nodes: the scenario with the launch arguments on top, the run's keys
+    and one values file per started node in the run's log directory (see the module docstring);
+    sets the launch configuration ``sfc_values_<role>`` of each, which its ``Node`` hands it after its
+    parameter file. Removes the keys once every started node has exited."""
+
+    def __init__(self, nodes, **kwargs):
+        super().__init__(**kwargs)
+        self.__nodes = dict(nodes)             # role -> its Node action
+        self.__keys = ""
+        self.__running = set()
+
+    def execute(self, context):
+        def arg(name):
+            return LaunchConfiguration(name).perform(context)
+
+        scenario = load_scenario(arg("scenario")).with_overrides(
+            seed=_int_or_none("seed", arg("seed")), control_steps=_int_or_none("max_steps", arg("max_steps")))
+        key_arg = arg("authority_key_file")
+        if not key_arg:
+            raise RuntimeError("authority_key_file:='' : the launch file always runs with the command authority "
+                               "on; give a key file or 'auto' (docs/authority.md)")
+        if key_arg != "auto":
+            load_key(key_arg)          # fail here, naming the file, not in two nodes
+        record, live = RECORD.evaluate(context), LIVE.evaluate(context)
+        run_dir = os.path.join(launch_config.log_dir, RUN_SUBDIR)
+        os.makedirs(run_dir, exist_ok=True)
+        self.__keys = os.path.join(run_dir, KEYS_SUBDIR)
+        os.mkdir(self.__keys, 0o700)
+        try:
+            os.chmod(self.__keys, 0o700)           # whatever the umask
+            key_file = create_key_file(os.path.join(self.__keys, "authority.key")) if key_arg == "auto" \
+                else key_arg
+            spec = closed_loop_graph(
+                scenario, arg("model_kind"), output_dir=arg("output_dir"), record=record, live=live,
+                live_port=int(arg("live_port")), authority_key_file=key_file,
+                params_files={role: arg(f"{role}_params") for role in FILE_ROLES},
+                # producer authentication (docs/authority.md): a key ring per node, fresh per launch
+                authority_keyrings=provision_keyrings(self.__keys))
+            if set(spec.roles) - set(self.__nodes):
+                raise RuntimeError(f"the graph has roles this launch file does not start: {spec.roles}")
+            for node in spec.nodes:
+                context.launch_configurations[VALUES.format(node.role)] = write_values_file(
+                    os.path.join(run_dir, f"{node.role}.yaml"), node.parameters)
+        except BaseException:
+            shutil.rmtree(self.__keys)             # no node will start: no key is left behind
+            raise
+        self.__running = {id(self.__nodes[role]) for role in spec.roles}
+        return [RegisterEventHandler(OnProcessExit(on_exit=self.__exited))]
+
+    def __exited(self, event, context):
+        self.__running.discard(id(event.action))
+        if not self.__running and self.__keys and os.path.isdir(self.__keys):
+            shutil.rmtree(self.__keys)
 
 
 def generate_launch_description():
-    args = [
-        DeclareLaunchArgument("scenario", default_value=DEFAULT_SCENARIO,
-                              description="scenario name or YAML path"),
-        DeclareLaunchArgument("model_kind", default_value="cqr",
-                              description="surrogate of the MPC: nn | cqr | bll"),
-        DeclareLaunchArgument("seed", default_value="", description="plant seed ('' = scenario's)"),
-        DeclareLaunchArgument("max_steps", default_value="",
-                              description="control steps ('' = scenario's)"),
-        DeclareLaunchArgument("record", default_value="true",
-                              description="record every topic with sfc_bags' recorder_node"),
-        DeclareLaunchArgument("live", default_value="false",
-                              description="also start the Foxglove bridge (sfc_foxglove bridge_node)"),
-        DeclareLaunchArgument("live_port", default_value="8765", description="Foxglove bridge port"),
-        DeclareLaunchArgument("output_dir", default_value="",
-                              description="bag directory ('' = bags/runs/run_<UTC time>)"),
-        DeclareLaunchArgument("authority_key_file", default_value="auto",
-                              description="command authority key file for the plant and the MPC "
-                                          "('auto' = a fresh one for this launch; docs/authority.md)"),
-    ] + [DeclareLaunchArgument(f"{node}_params", default_value=_config(name),
-                               description=f"{node} node parameter file")
-         for node, name in ((role, NODE_TABLE[role][3]) for role in FILE_ROLES)]
-    return LaunchDescription(args + [OpaqueFunction(function=_graph)])
+    args = [DeclareLaunchArgument(name, default_value=default, description=text)
+            for name, default, text in ARGUMENTS]
+    nodes = {}
+    for role in ROLES:
+        package, executable, name, _ = NODE_TABLE[role]
+        files = [LaunchConfiguration(f"{role}_params")] if role in FILE_ROLES else []
+        nodes[role] = Node(package=package, executable=executable, name=name, output="screen",
+                           parameters=[*files, LaunchConfiguration(VALUES.format(role))],
+                           condition=CONDITIONS.get(role))
+    end = RegisterEventHandler(OnProcessExit(
+        target_action=nodes["plant"],
+        on_exit=[EmitEvent(event=Shutdown(reason=f"{NODE_TABLE['plant'][2]} finished"))]))
+    return LaunchDescription([*args, ClosedLoopValues(nodes), *nodes.values(), end])
