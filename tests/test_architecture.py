@@ -203,10 +203,12 @@ def test_launch_file_and_sfc_run_start_the_same_graph(tmp_path):
     calls = _calls_in(graph_fn)
     assert {"load_scenario", "with_overrides", "closed_loop_graph", "Node"} <= calls, calls
     assert not {"plant_parameters", "mpc_parameters"} & calls, "the launch file computes parameters itself"
-    [spec_fn] = [n for n in ast.parse(Path(sfc_run.__file__).read_text()).body
+    from sfc_experiments import api
+
+    [spec_fn] = [n for n in ast.parse(Path(api.__file__).read_text()).body
                  if isinstance(n, ast.FunctionDef) and n.name == "graph_spec"]
     assert "closed_loop_graph" in _calls_in(spec_fn)
-    assert sfc_run.load_scenario is load_scenario and sfc_run.closed_loop_graph is closed_loop_graph
+    assert api.load_scenario is load_scenario
 
     # the launch file's scenario with no seed / max_steps overrides ('' arguments)
     overrides = [n for n in ast.walk(graph_fn) if isinstance(n, ast.Call)
@@ -218,9 +220,9 @@ def test_launch_file_and_sfc_run_start_the_same_graph(tmp_path):
     assert kwargs == {"seed": None, "control_steps": None}
     scenario = sfc_run.scenario_from_args(args)
     assert scenario == load_scenario(launch_default).with_overrides(**kwargs)
-    args.out = str(tmp_path / "bag")
-    spec = sfc_run.graph_spec(args, scenario, "key")
-    assert spec == closed_loop_graph(scenario, "cqr", output_dir=args.out, authority_key_file="key")
+    out = str(tmp_path / "bag")
+    spec = api.graph_spec(sfc_run.request_from_args(args), scenario, out, "key")
+    assert spec == closed_loop_graph(scenario, "cqr", output_dir=out, authority_key_file="key")
     assert spec.roles == ("recorder", "estimator", "mpc", "plant") and spec.end_role == "plant"
     plant = spec.node("plant").parameters
     # case study 1: seed 1, 4 warm-up + 150 control steps (outlets 0..153), w_cryst 0.01 -> 0.001

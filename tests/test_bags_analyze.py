@@ -1,5 +1,5 @@
 """Analysis of bags: tidy tables, PNG figures and summary (sfc_bags.analyze), and the control KPIs
-of the experiment layer (sfc_cli.kpi) that `sfc analyze` prints beside them (no ROS needed)."""
+of the experiment layer (sfc_experiments.kpi) that `sfc analyze` prints beside them (no ROS needed)."""
 from __future__ import annotations
 
 import json
@@ -16,7 +16,7 @@ from sfc_bags.reader import open_bag
 from sfc_bags.repair import main as repair_main
 from sfc_bags.writer import BagWriter
 from sfc_cli.analyze import main as analyze_main  # sfc analyze: sfc_bags tables + sfc_cli KPIs
-from sfc_cli.kpi import bag_kpis, kpis_from_bag
+from sfc_experiments.kpi import bag_kpis, kpis_from_bag
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / "bags" / "reference"
@@ -57,7 +57,7 @@ def test_analyze_reference_tables_figures_kpis(tmp_path, capsys):
     for f in (out / "figures").glob("*.png"):
         data = f.read_bytes()
         assert data.startswith(PNG) and len(data) > 10_000, f
-    # KPIs recomputed here from the tables, independently of sfc_cli.kpi: the answers before the
+    # KPIs recomputed here from the tables, independently of sfc_experiments.kpi: the answers before the
     # estimator's first valid state are the warm-up (the synthetic publisher's steps 0..3)
     lim = diag["d90_max_m"].max()
     narx = pd.read_csv(out / "tables" / "sfc__estimator__narx_state.csv")

@@ -1,4 +1,4 @@
-"""A run's bag read through its key ring (sfc_cli.authenticated): the recorder keeps a rogue's forged
+"""A run's bag read through its key ring (sfc_experiments.authenticated): the recorder keeps a rogue's forged
 and replayed samples as evidence, and without the ring they are what the KPIs and the completeness
 check read (the last outlet of a step decides its d90); with the ring only the producers' signed
 samples count. Real MCAP bags of real sfc_interfaces messages, signed by the real signers."""
@@ -94,7 +94,7 @@ def _comparable(kpis: dict) -> dict:
 
 
 def test_forged_samples_in_the_bag_change_no_kpi_read_through_the_ring(ros_available, tmp_path):
-    from sfc_cli.kpi import bag_kpis, summary_lines
+    from sfc_experiments.kpi import bag_kpis, summary_lines
 
     rings = _rings(tmp_path)
     clean = write_run(tmp_path / "clean", rings, attacked=False)
@@ -119,7 +119,7 @@ def test_forged_samples_in_the_bag_change_no_kpi_read_through_the_ring(ros_avail
 
 
 def test_a_forged_sample_does_not_fill_a_lost_step_read_through_the_ring(ros_available, tmp_path):
-    from sfc_cli.completeness import steps_in_bag
+    from sfc_experiments.completeness import steps_in_bag
 
     rings = _rings(tmp_path)
     bag = write_run(tmp_path / "lost", rings, attacked=True, drop_outlet_step=3)

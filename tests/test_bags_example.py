@@ -10,8 +10,8 @@ import pandas as pd
 import pytest
 
 from sfc_bags.analyze import analyze
-from sfc_cli.kpi import bag_kpis
 from sfc_contract.units import M3S_PER_ML_MIN as ML_MIN
+from sfc_experiments.kpi import bag_kpis
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "bags" / "examples" / "case_study_1_cqr"
 
@@ -37,7 +37,7 @@ def test_example_run_analyses_to_the_case_study(tmp_path):
 
 
 def test_example_run_kpis_are_the_committed_table2_numbers():
-    """The KPIs of the committed run, as computed before the KPIs moved to sfc_cli.kpi (the old rule
+    """The KPIs of the committed run, as computed before the KPIs moved to sfc_experiments.kpi (the old rule
     and the estimator's valid flag agree on this run: steps 0..3 not valid, no failed solve)."""
     k = bag_kpis(EXAMPLE)
     assert (k["steps"], k["warmup_steps"], k["failed_solves"], k["fallbacks"]) == (150, 4, 0, 0)

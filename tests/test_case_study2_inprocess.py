@@ -1,4 +1,4 @@
-"""The in-process closed loop (sfc_cli.inprocess) against the real ROS node graph: for the same
+"""The in-process closed loop (sfc_experiments.inprocess) against the real ROS node graph: for the same
 scenario, seeds and surrogate, the applied setpoints and the outlet series are BIT-IDENTICAL -- the
 graph run with sfc_cli.run.run_closed_loop on a private domain and read back from its bag with
 sfc_bags.reader, the in-process run here and in a Dask worker process (where the sweep runs it).
@@ -39,7 +39,7 @@ def _inprocess_in_worker(scenario, model):
     """run_inprocess in a Dask worker process of a LocalCluster (the sweep's environment)."""
     from distributed import Client, LocalCluster
 
-    from sfc_cli.inprocess import run_inprocess
+    from sfc_experiments.inprocess import run_inprocess
 
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
             Client(cluster) as client:
@@ -52,8 +52,8 @@ def _inprocess_in_worker(scenario, model):
     "bll",
 ])
 def test_inprocess_loop_is_bit_identical_to_the_ros_graph(tmp_path, ros_domain, model):
-    from sfc_cli.inprocess import run_inprocess
     from sfc_cli.run import add_arguments, run_closed_loop
+    from sfc_experiments.inprocess import run_inprocess
 
     scenario_path = scenario_file(tmp_path, SWITCH_AFTER)
     parser = argparse.ArgumentParser()
@@ -78,7 +78,7 @@ def test_inprocess_loop_is_bit_identical_to_the_ros_graph(tmp_path, ros_domain, 
     assert [t for t, _ in graph["feed_w_cryst"]] == stamps
 
     # and the KPIs the sweep takes from the in-process run are the bag's (solve times aside)
-    from sfc_cli.kpi import bag_kpis
+    from sfc_experiments.kpi import bag_kpis
 
     mine, theirs = run.kpis(), bag_kpis(res["bag"])
     assert set(mine) == set(theirs), set(mine) ^ set(theirs)
@@ -100,11 +100,11 @@ def test_inprocess_configs_are_the_nodes_parameter_files_plus_the_scenario(tmp_p
     sfc run and the launch file give the nodes), the plant's wall-time gating aside."""
     import dataclasses
 
-    from sfc_cli.inprocess import file_parameters, loop_config, node_config
     from sfc_contract.config import param_specs
     from sfc_contract.graph import closed_loop_graph
     from sfc_contract.scenario import load_scenario
     from sfc_estimator.narx import EstimatorConfig
+    from sfc_experiments.inprocess import file_parameters, loop_config, node_config
     from sfc_mpc_node.mpc import MpcConfig
     from sfc_mpc_node.node_config import MpcNodeConfig
     from sfc_plant.config import PlantNodeConfig

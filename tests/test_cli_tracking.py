@@ -108,7 +108,7 @@ def test_tracking_errors_count_the_control_steps_after_the_warm_up():
 @pytest.mark.parametrize("json_pred", [False, True], ids=["expanded", "json"])
 def test_first_step_band_of_the_diagnostics(json_pred):
     """Expanded columns (equal lengths) and JSON text (the open loop's shrinking horizon) alike."""
-    from sfc_cli.figures import first_step_band, predicted_d90
+    from sfc_experiments.figures import first_step_band, predicted_d90
 
     tabs = _tables([500.0] * 6, n_scen=3, horizon=4, json_pred=json_pred)
     diag = tabs[topics.MPC_DIAGNOSTICS]
@@ -121,8 +121,8 @@ def test_first_step_band_of_the_diagnostics(json_pred):
 
 
 def test_figures_from_tables_are_pngs(tmp_path):
-    from sfc_cli.figures import case_study_figure
     from sfc_cli.tracking import comparison_figure, tracking_errors
+    from sfc_experiments.figures import case_study_figure
 
     tabs = _tables([400.0, 420.0, 450.0, 480.0, 505.0, 495.0, 510.0, 490.0], n_scen=3)
     p = case_study_figure(tabs, tmp_path / "figures" / "case_study.png")

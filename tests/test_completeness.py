@@ -1,4 +1,4 @@
-"""sfc_cli.completeness on real MCAP bags: which steps are missing, the lines sfc run prints, the
+"""sfc_experiments.completeness on real MCAP bags: which steps are missing, the lines sfc run prints, the
 KPI marks of --allow-incomplete; and sfc run's exit code 3 on a bag that lost messages (the
 recorder stopped longer than the DDS lease), slow."""
 from __future__ import annotations
@@ -54,7 +54,7 @@ def write_run(path, n: int, drop=(), held=()) -> None:
 
 
 def test_complete_bag(tmp_path, ros_available):
-    from sfc_cli.completeness import check_bag
+    from sfc_experiments.completeness import check_bag
 
     write_run(tmp_path / "b", 12, held=(5, 6))    # two misses: no controller answer to record
     c = check_bag(tmp_path / "b", 12)
@@ -65,7 +65,7 @@ def test_complete_bag(tmp_path, ros_available):
 
 
 def test_missing_steps_by_kind(tmp_path, ros_available):
-    from sfc_cli.completeness import check_bag
+    from sfc_experiments.completeness import check_bag
 
     drop = {("/sfc/plant/outlet", k) for k in range(3, 13)} | {("/sfc/setpoint", 4),
                                                               ("/sfc/plant/applied_setpoint", 11)}

@@ -18,9 +18,9 @@ _MISS = re.compile(r"\[WARN\] \[(\d+\.\d+)\] \[sfc_plant\]: missed step (\d+)")
 
 
 def run_with_stopped_mpc(tmp_path, domain, stop_s: float, timeout_s: float, steps: int = 40):
-    from sfc_cli.completeness import check_bag
     from sfc_contract.graph import closed_loop_graph
     from sfc_contract.scenario import load_scenario
+    from sfc_experiments.completeness import check_bag
 
     scenario = load_scenario("case_study_1").with_overrides(control_steps=steps,
                                                             lockstep_timeout_s=timeout_s)

@@ -22,7 +22,7 @@ def test_the_scenarios_sample_time_reaches_every_node_that_uses_one():
 
 
 def test_the_in_process_configs_take_the_same_sample_time():
-    from sfc_cli.inprocess import loop_config
+    from sfc_experiments.inprocess import loop_config
 
     scenario = dataclasses.replace(load_scenario("case_study_1"), sample_time_s=100.0)
     cfg = loop_config(scenario, "cqr")
@@ -30,7 +30,7 @@ def test_the_in_process_configs_take_the_same_sample_time():
 
 
 def test_a_surrogate_of_another_sample_time_is_refused_naming_both():
-    from sfc_cli.inprocess import loop_config
+    from sfc_experiments.inprocess import loop_config
     from sfc_mpc_node.answer import StateAnswerer
 
     scenario = dataclasses.replace(load_scenario("case_study_1"), sample_time_s=100.0)

@@ -1,4 +1,4 @@
-"""Where the applied flows came from (sfc_cli.kpi, from /sfc/plant/applied_setpoint): the shares of
+"""Where the applied flows came from (sfc_experiments.kpi, from /sfc/plant/applied_setpoint): the shares of
 MPC / fallback / held / other over the control steps, Table 2's rows, the summary line, and `sfc run`
 warning and exiting 3 on holds (unless --allow-holds) or another source."""
 from __future__ import annotations
@@ -12,7 +12,13 @@ import pandas as pd
 import pytest
 from conftest import ROOT
 
-from sfc_cli.kpi import applied_kpis, applied_warnings, control_kpis, format_table2, summary_lines
+from sfc_experiments.kpi import applied_kpis, control_kpis, format_table2, summary_lines
+from sfc_experiments.verdict import judge
+
+
+def applied_warnings(kpis, allow_holds=False):
+    """The verdict's rejecting items of these KPIs (sfc_experiments.verdict.judge)."""
+    return [text for _, text in judge(kpis, allow_holds=allow_holds).reasons]
 
 
 def tables(sources, held, warmup=2):

@@ -113,8 +113,9 @@ def test_rogue_flood_applies_nothing_the_mpc_commands_every_step(ros_available, 
     """The real MPC (shipped NN) commands; a rogue at ``rate`` msg/s answers the very step the plant waits
     for with valid flows, source mpc and controller_id sfc_mpc_node, without the key. Nothing of it is
     applied, every step is the MPC's, the run's KPIs say so, the alarm names the rogue."""
-    from sfc_cli.kpi import applied_warnings, bag_kpis
     from sfc_contract.scenario import load_scenario
+    from sfc_experiments.kpi import bag_kpis
+    from sfc_experiments.verdict import judge
 
     scenario = load_scenario("case_study_1").with_overrides(control_steps=30)
     bag = tmp_path / "bag"
@@ -139,7 +140,7 @@ def test_rogue_flood_applies_nothing_the_mpc_commands_every_step(ros_available, 
     kpis = bag_kpis(str(bag))
     assert kpis["applied_mpc_share"] == 1.0 and kpis["applied_steps"] >= 29, kpis
     assert kpis["applied_other_steps"] == 0 and kpis["applied_hold_steps"] == 0
-    assert applied_warnings(kpis) == []
+    assert judge(kpis).accepted, judge(kpis).reason
     # every applied setpoint is the MPC's own answer (its diagnostics carry what it published)
     from sfc_bags.reader import open_bag
 
@@ -163,7 +164,7 @@ def test_rogue_flood_applies_nothing_the_mpc_commands_every_step(ros_available, 
 def test_rogue_flood_is_refused_the_responder_commands_every_step(ros_available, ros_domain, tmp_path,
                                                                  steady_file, key_file, rate):
     """The same with the instant responder as the authorized controller (signing with the key)."""
-    from sfc_cli.kpi import bag_kpis
+    from sfc_experiments.kpi import bag_kpis
 
     n = 150
     bag = tmp_path / "bag"

@@ -72,10 +72,10 @@ def run_loop(tmp_path, domain, name, rogue_args=()):
 
 def genuine_series(bag, rings):
     """The applied setpoints and the outlet samples of the bag that verify under the run's recorder
-    ring (sfc_cli.authenticated, as sfc run reads its bag; the bag records the rogue's too), as exact
+    ring (sfc_experiments.authenticated, as sfc run reads its bag; the bag records the rogue's too), as exact
     tuples."""
     from sfc_bags.reader import open_bag
-    from sfc_cli.authenticated import BagFilter
+    from sfc_experiments.authenticated import BagFilter
 
     keep = BagFilter.from_file(rings["recorder"])
     applied, outlet = [], []
@@ -121,7 +121,7 @@ def clean(tmp_path_factory, ros_available):
     for node in ("sfc_estimator", "sfc_mpc_node", "sfc_plant"):
         reps = input_auth_reports(bag, node)
         assert reps and all(level == 0 for level, _, _ in reps), (node, reps[:3])
-    from sfc_cli.alarms import alarms_in_bag
+    from sfc_experiments.alarms import alarms_in_bag
 
     assert not alarms_in_bag(bag).any, alarms_in_bag(bag).lines()
     return applied, outlet, run_kpis(bag, rings)
@@ -130,7 +130,7 @@ def clean(tmp_path_factory, ros_available):
 def run_kpis(bag, rings) -> dict:
     """The run's KPIs as sfc run computes them (through its recorder ring), without the wall-clock
     solve times and the count of samples left out."""
-    from sfc_cli.kpi import bag_kpis
+    from sfc_experiments.kpi import bag_kpis
 
     k = bag_kpis(bag, rings["recorder"])
     assert k["authenticated_samples"] is True
@@ -176,10 +176,11 @@ def test_an_attacked_input_changes_nothing_applied_and_the_alarm_names_the_rogue
     assert any(rogue_name in msg for msg, _ in alarms), alarms[:3]
     assert "_NODE_NAME_UNKNOWN_" not in json.dumps(reps)
     # what sfc run reads from the bag: the alarm, naming the rogue, so it exits EXIT_ALARM (4)
-    from sfc_cli.alarms import EXIT_ALARM, alarms_in_bag
+    from sfc_experiments.alarms import alarms_in_bag
+    from sfc_experiments.exits import Exit
 
     summary = alarms_in_bag(bag)
-    assert summary.any and EXIT_ALARM == 4
+    assert summary.any and Exit.ALARM == 4
     assert any(rogue_name in line for line in summary.lines()), summary.lines()
     if attack == "fake_clock":
         assert any("not 'sfc_plant' on /clock: /sfc_rogue" in msg for msg, _ in alarms)

@@ -26,10 +26,11 @@ RECORDED = ["/sfc/plant/applied_setpoint", "/sfc/plant/outlet", "/diagnostics", 
 
 def test_mpc_with_no_authenticated_state_answers_the_feeds_step_with_its_fallback(tmp_path, ros_domain):
     from sfc_bags.reader import open_bag
-    from sfc_cli.alarms import alarms_in_bag
-    from sfc_cli.kpi import applied_warnings, bag_kpis
     from sfc_contract.authority import create_key_file, new_key
     from sfc_contract.scenario import load_scenario
+    from sfc_experiments.alarms import alarms_in_bag
+    from sfc_experiments.kpi import bag_kpis
+    from sfc_experiments.verdict import judge
 
     scenario = load_scenario("case_study_1").with_overrides(control_steps=3, seed=5)
     rings = la.provision_keyrings(str(tmp_path))
@@ -93,4 +94,4 @@ def test_mpc_with_no_authenticated_state_answers_the_feeds_step_with_its_fallbac
     assert alarms_in_bag(bag).any
     kpis = bag_kpis(bag)
     assert kpis["unauthenticated_input_steps"] in (n, n + 1), kpis        # (n: the last sample's)
-    assert any("no authenticated NARX state" in w for w in applied_warnings(kpis, allow_holds=True))
+    assert "no authenticated NARX state" in judge(kpis, allow_holds=True).reason

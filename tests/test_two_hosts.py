@@ -48,7 +48,7 @@ def sfc_run(out, domain, *extra, steps=STEPS, switch=SWITCH, check=True, timeout
 def discovery_lag_alarm_only(proc) -> bool:
     """Exit 4 whose only alarms are 'unknown publisher at gid ...': on a lossy link a writer's
     endpoint is discovered before its participant's node names arrive, and the input / command
-    authority (sfc_cli.alarms) counts that moment as an alarm. A known interaction of the alarms
+    authority (sfc_experiments.alarms) counts that moment as an alarm. A known interaction of the alarms
     with discovery across a link (docs/deployment.md), not a fault of the loop, which the callers
     check on its own (applied setpoints, misses)."""
     alarms = [ln for ln in proc.stderr.splitlines() if "ALARM" in ln]

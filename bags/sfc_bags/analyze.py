@@ -14,7 +14,7 @@ Figures (only those whose data is in the bag), x axis simulated time [min] from 
 ``flows.png`` (setpoint and applied flows [mL/min]), ``w_cryst.png``, ``mpc_solve_times.png``.
 
 Control KPIs (violation share, stage cost, solve times, fallbacks) are the experiment layer's:
-``sfc_cli.kpi`` computes them from the tables of :func:`load_tables`, and ``sfc analyze`` prints them
+``sfc_experiments.kpi`` computes them from the tables of :func:`load_tables`, and ``sfc analyze`` prints them
 beside this summary when the bag holds MPC diagnostics.
 """
 from __future__ import annotations
@@ -92,7 +92,7 @@ def flatten(obj, prefix: str = "") -> dict:
 
 def topic_table(reader: BagReader, topic: str, keep=None):
     """pandas DataFrame of one topic (see module docstring); ``keep(topic, message)``: only the
-    messages it is true for (called in bag order; e.g. the authenticated ones, sfc_cli.authenticated)."""
+    messages it is true for (called in bag order; e.g. the authenticated ones, sfc_experiments.authenticated)."""
     import pandas as pd
     start = reader.start_ns or 0
     rows = []

@@ -1,7 +1,7 @@
 """`sfc record`, `sfc replay`, `sfc analyze` (each takes argv, returns an exit code).
 
 Bad bags and bad output paths give one line ``sfc <cmd>: <file>: <problem>`` on stderr and exit
-code 2. ``sfc analyze`` prints the control KPIs through the experiment layer (``sfc_cli.kpi``,
+code 2. ``sfc analyze`` prints the control KPIs through the experiment layer (``sfc_experiments.kpi``,
 imported only when the bag holds MPC diagnostics: sfc_bags does not depend on sfc_cli).
 """
 from __future__ import annotations

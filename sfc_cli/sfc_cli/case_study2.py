@@ -8,7 +8,7 @@ study 1 per model (same plant seed for all), whose control KPIs give a row of re
 default, or the one at --scheduler. Each is cached by a content key in the store (--out-dir, or any
 fsspec URL with --store), so a re-run or a crashed sweep resumes without redoing finished work;
 a failed task is reported with its seeds and its row marked, the others go on. Closed loops run on
-the ROS-free cores in the worker (sfc_cli.inprocess, bit-identical to the graph), or with --graph
+the ROS-free cores in the worker (sfc_experiments.inprocess, bit-identical to the graph), or with --graph
 through the real ROS node graph (each worker on its own ROS domain). Torch runs in the workers only.
 
 Output in --out-dir: results.csv (every run: seeds, size, replica, model, KPIs, timings, status),

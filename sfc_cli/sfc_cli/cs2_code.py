@@ -32,8 +32,8 @@ TRAIN_OPTIONS = {"split_seed": 0, "threads": 1, "steady_state": False}
 ENTRY_POINTS = {
     "generate": ("sfc_training.cli:generate_main",),
     "train": ("sfc_training.cli:train_main",),
-    "run": ("sfc_cli.inprocess:run_inprocess", "sfc_cli.kpi:control_kpis"),
-    "graph": ("sfc_cli.run:run_closed_loop", "sfc_cli.kpi:bag_kpis"),
+    "run": ("sfc_experiments.inprocess:run_inprocess", "sfc_experiments.kpi:control_kpis"),
+    "graph": ("sfc_cli.run:run_closed_loop", "sfc_experiments.kpi:bag_kpis"),
 }
 #: the message definitions the graph's nodes exchange (built into sfc_interfaces, not imported from
 #: the source tree)

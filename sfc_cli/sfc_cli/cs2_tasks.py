@@ -8,7 +8,7 @@ Three kinds of task, each a pure function of its seeded inputs:
   (sfc_training.cli.train_main) with the seed :func:`sfc_cli.cs2_code.model_seed`, in the worker process (a worker
   may import torch; the sweep's client never does);
 * ``run``: case study 1 in closed loop with that surrogate -- in this process on the ROS-free cores
-  (:mod:`sfc_cli.inprocess`), or with ``graph`` through the real ROS node graph
+  (:mod:`sfc_experiments.inprocess`), or with ``graph`` through the real ROS node graph
   (sfc_cli.run.run_closed_loop on the worker's own ROS domain) -- and its control KPIs.
 
 Every task is cached by a content key (:mod:`sfc_cli.cs2_code`), the hash of what determines its
@@ -219,8 +219,8 @@ def _run_graph(spec: dict, scenario, artifact: str, scratch: str) -> tuple[dict,
 
     import yaml
 
-    from sfc_cli.kpi import bag_kpis
     from sfc_cli.run import add_arguments, run_closed_loop
+    from sfc_experiments.kpi import bag_kpis
 
     path = os.path.join(scratch, "scenario.yaml")
     with open(path, "w", encoding="utf-8") as fh:
@@ -260,7 +260,7 @@ def task_run(spec: dict, model: dict) -> dict:
                 store.put(bag, f"runs/{key}/bag")
                 extra = {"bag": f"runs/{key}/bag"}
             else:
-                from sfc_cli.inprocess import run_inprocess
+                from sfc_experiments.inprocess import run_inprocess
 
                 run = run_inprocess(scenario, spec["kind"], artifact)
                 kpis = run.kpis()

@@ -18,9 +18,14 @@ import sys
 REQUIRED = ("sfc_contract", "sfc_plant", "sfc_estimator", "sfc_mpc_node", "sfc_training", "casadi")
 
 
+#: the plain Python packages of the checkout a task imports (not on a ROS prefix path)
+PLAIN_PACKAGES = ("sfc_cli", "sfc_experiments")
+
+
 def add_sfc_cli_path() -> str:
-    """Put ``<checkout>/sfc_cli`` on sys.path when sfc_contract tells where the checkout is; the
-    directory, or '' when it cannot be found (the probe then says what is missing)."""
+    """Put ``<checkout>/sfc_cli`` and ``<checkout>/sfc_experiments`` on sys.path when sfc_contract
+    tells where the checkout is; the sfc_cli directory, or '' when it cannot be found (the probe
+    then says what is missing)."""
     try:
         from sfc_contract.paths import source_root
     except ImportError:
@@ -28,10 +33,11 @@ def add_sfc_cli_path() -> str:
     root = source_root()
     if root is None:
         return ""
-    path = str(root / "sfc_cli")
-    if os.path.isdir(path) and path not in sys.path:
-        sys.path.insert(0, path)
-    return path
+    for sub in PLAIN_PACKAGES:
+        path = str(root / sub)
+        if os.path.isdir(path) and path not in sys.path:
+            sys.path.insert(0, path)
+    return str(root / "sfc_cli")
 
 
 def _plugin_base():

@@ -27,16 +27,29 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sweep": ("sfc_cli.sweep:main", "run a closed-loop case study for several models and tabulate it"),
 }
 
-# The checkout this command runs from: the one place outside sfc_contract.paths that knows it,
-# because it must put the source packages (sfc_contract included) on sys.path first.
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-SOURCE_PACKAGES = ("sfc_contract", "sfc_ros", "sfc_plant", "sfc_estimator", "sfc_mpc_node",
-                   "sfc_training", "bags", "sfc_bringup", "sfc_testing", "sfc_foxglove", "sfc_cli")
+#: the plain Python packages of the checkout (not ROS packages: not in sfc_contract.paths.SOURCE_DIRS)
+PLAIN_PACKAGES = ("sfc_experiments", "sfc_cli")
+
+
+def _source_root() -> str:
+    """The checkout this command runs from: sfc_contract.paths.source_root(), the one place that
+    knows it (bin/sfc puts sfc_contract on the path; '' for an installed copy)."""
+    from sfc_contract.paths import source_root
+
+    root = source_root()
+    return str(root) if root is not None else ""
+
+
+ROOT = _source_root()
 
 
 def ensure_source_path() -> None:
     """Make the source packages importable when running from a checkout without sourcing."""
-    for sub in SOURCE_PACKAGES:
+    from sfc_contract.paths import SOURCE_DIRS
+
+    if not ROOT:
+        return
+    for sub in sorted(set(SOURCE_DIRS.values())) + list(PLAIN_PACKAGES):
         path = os.path.join(ROOT, sub)
         if os.path.isdir(path) and path not in sys.path:
             sys.path.append(path)

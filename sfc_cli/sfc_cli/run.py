@@ -9,122 +9,115 @@ experiment is a scenario of sfc_bringup/scenarios (default case_study_1, the pap
 `<bag>/analysis/`. With --open-loop, sfc_mpc_node's
 open_loop_node takes mpc_node's place: the MPC problem solved once over all the control steps and
 the plan applied blindly (the paper's open loop; `sfc sweep --compare-open-loop` runs both).
+
+This module only parses the command line into a :class:`sfc_experiments.RunRequest`, calls
+:func:`sfc_experiments.run_experiment` and prints the result; the exit code is the verdict's
+(:mod:`sfc_experiments.exits`, README "Exit codes").
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
-import time
+from typing import Optional
 
 from sfc_bags.reader import BagError
-from sfc_cli import completeness, two_hosts
-from sfc_cli.alarms import EXIT_ALARM, AlarmSummary, alarms_in_bag
-from sfc_contract import paths
-from sfc_contract.authority import fresh_key_file
-from sfc_contract.graph import GraphSpec, closed_loop_graph
-from sfc_contract.loop_auth import provision_keyrings
+from sfc_cli import two_hosts
 from sfc_contract.outputs import OutputError
-from sfc_contract.scenario import DEFAULT_SCENARIO, Scenario, load_scenario
-from sfc_ros.launcher import Graph
+from sfc_contract.scenario import DEFAULT_SCENARIO, Scenario
+from sfc_experiments import ConfigError, Exit, RunRequest, RunResult, model_kinds, run_experiment, scenario_of
+from sfc_experiments.api import out_of
 
-#: the plant's exit code when its controller was gone longer than controller_lost_timeout_s
-#: (sfc_plant.lockstep.EXIT_CONTROLLER_LOST)
-PLANT_EXIT_CONTROLLER_LOST = 4
-#: sfc run's exit code then (4 is an authority alarm's, sfc_cli.alarms.EXIT_ALARM)
-EXIT_CONTROLLER_LOST = 5
+#: the errors of a run that did not finish (exit 1) and of an output or bag that cannot be used (exit 2)
+RUN_FAILED = (FileNotFoundError, FileExistsError, RuntimeError, TimeoutError)
+#: every error a run can end with that the CLI reports in one line (anything else: a traceback)
+EXPECTED = (ConfigError, OSError, RuntimeError, TimeoutError, BagError)
+OUTPUT_FAILED = (OutputError, BagError)
 
 
-class ControllerLost(RuntimeError):
-    """The plant ended the run: its controller was gone (sfc run exits with 5)."""
+class TwoHostNetwork:
+    """``--two-hosts`` as the API's network (sfc_experiments.request.Network): the nodes in two
+    network namespaces (sfc_cli.two_hosts.TwoHosts) and the fault plan ticking with the run."""
+
+    def __init__(self, args, plan: "two_hosts.FaultPlan"):
+        self.hosts = two_hosts.TwoHosts(profile=args.dds_profile, discovery=args.discovery)
+        self.plan = plan
+        try:
+            plan.start(self.hosts)
+        except BaseException:
+            self.hosts.close()
+            raise
+
+    def placement(self, role: str) -> dict:
+        return self.hosts.placement(role)
+
+    def remote(self, node) -> bool:
+        return self.hosts.remote(node)
+
+    def tick(self, end_node) -> None:
+        self.plan.tick(self.hosts, end_node)
+
+    def close(self) -> None:
+        self.hosts.close()
+
+
+def network_from_args(args):
+    """The API's network factory for ``--two-hosts`` (None without it); ConfigError for a fault
+    option without --two-hosts or one that does not parse."""
+    if not getattr(args, "two_hosts", False):
+        if getattr(args, "loss", 0.0) or getattr(args, "link_down", "") or getattr(args, "kill_side", ""):
+            raise ConfigError("--loss, --link-down and --kill-side need --two-hosts")
+        return None
+    try:
+        plan = two_hosts.FaultPlan(args.loss, args.link_down, args.kill_side)
+    except ValueError as exc:            # FaultPlan names the option and the form it takes
+        raise ConfigError(str(exc)) from None
+    return lambda: TwoHostNetwork(args, plan)
+
+
+def request_from_args(args, **changes) -> RunRequest:
+    """The RunRequest of a parsed ``sfc run`` / ``sfc sweep`` command line (``changes`` on top)."""
+    values = dict(
+        scenario=args.scenario, model=getattr(args, "model", "cqr"), model_path=getattr(args, "model_path", ""),
+        out=getattr(args, "out", ""), seed=args.seed, control_steps=args.steps, warmup_steps=args.warmup_steps,
+        lockstep_timeout_s=args.lockstep_timeout,
+        d90_max_m=None if args.d90_max_um is None else args.d90_max_um * 1e-6,
+        mpc_solver=getattr(args, "mpc_solver", None), record=getattr(args, "record", True),
+        live=getattr(args, "live", False), live_port=getattr(args, "live_port", 8765),
+        live_address=getattr(args, "live_address", "127.0.0.1"), open_loop=getattr(args, "open_loop", False),
+        domain_id=int(getattr(args, "domain_id", 91)), timeout_s=float(getattr(args, "timeout", 1800.0)),
+        quiet=getattr(args, "quiet", False), allow_holds=getattr(args, "allow_holds", False),
+        allow_incomplete=getattr(args, "allow_incomplete", False), network=network_from_args(args))
+    values.update(changes)
+    return RunRequest(**values)
 
 
 def scenario_from_args(args) -> Scenario:
-    """The scenario named by --scenario with the command line's overrides."""
-    scenario = load_scenario(args.scenario)
-    return scenario.with_overrides(
-        seed=args.seed, control_steps=args.steps, warmup_steps=args.warmup_steps,
-        lockstep_timeout_s=args.lockstep_timeout,
-        d90_max_m=None if args.d90_max_um is None else args.d90_max_um * 1e-6)
-
-
-def graph_spec(args, scenario: Scenario, authority_key_file: str = "", keyrings=None) -> GraphSpec:
-    """The graph of this run (sfc_contract.graph, the one the launch file starts)."""
-    return closed_loop_graph(scenario, args.model, model_path=args.model_path, output_dir=args.out,
-                             record=args.record, live=getattr(args, "live", False),
-                             live_port=getattr(args, "live_port", 8765),
-                             live_address=getattr(args, "live_address", "127.0.0.1"),
-                             open_loop=getattr(args, "open_loop", False),
-                             authority_key_file=authority_key_file, authority_keyrings=keyrings)
+    """The scenario named by --scenario with the command line's overrides, as it runs
+    (sfc_experiments.scenario_of); ConfigError for a scenario or an override that is wrong."""
+    return scenario_of(RunRequest(scenario=args.scenario, seed=args.seed, control_steps=args.steps,
+                                  warmup_steps=args.warmup_steps, lockstep_timeout_s=args.lockstep_timeout,
+                                  d90_max_m=None if args.d90_max_um is None else args.d90_max_um * 1e-6,
+                                  mpc_solver=getattr(args, "mpc_solver", None)))
 
 
 def run_closed_loop(args) -> dict:
-    scenario = scenario_from_args(args)
-    open_loop = getattr(args, "open_loop", False)
-    if open_loop:
-        from sfc_mpc_node.open_loop_config import MAX_PLAN_STEPS
-
-        if scenario.control_steps > MAX_PLAN_STEPS:
-            raise ValueError(f"--open-loop plans all {scenario.control_steps} control steps at once: at most "
-                             f"{MAX_PLAN_STEPS}")
-    graph_spec(args, scenario)                               # a missing artifact: before any output
-    log_dir = completeness.prepare_run_output(args.out, args.record)   # exists / read-only: before any node
-    # command authority (docs/authority.md): a fresh key per run (mode 0600) in the run's log
-    # directory, held by the plant and the one controller it accepts
-    os.makedirs(log_dir, exist_ok=True)
-    # producer authentication (docs/authority.md): a key ring per node (mode 0600) with its own key
-    # and its producers' only, fresh per run (recorder.keyring: every producer's, to check the bag)
-    rings = provision_keyrings(log_dir, roles=("plant", "estimator", "mpc", "recorder"))
-    spec = graph_spec(args, scenario, fresh_key_file(os.path.join(log_dir, "authority.key")), rings)
-    t0 = time.monotonic()
-    hosts, faults = two_hosts.open_from_args(args)    # --two-hosts: two network namespaces
-    with two_hosts.closing(hosts), Graph(args.domain_id, log_dir) as graph:
-        procs = {}
-        for node in spec.nodes:      # start order; the plant (last) gates step 0 itself
-            if node.role == "bridge":
-                from sfc_foxglove.process import start_bridge
-
-                procs["bridge"], url = start_bridge(graph, **node.parameters)
-                print(f"live view: open Foxglove -> Open connection -> Foxglove WebSocket -> {url} "
-                      "(layout: sfc_foxglove/layouts/sfc_plant.json)", flush=True)
-            else:   # a signal during its start-up waits for it (hold_signals)
-                procs[node.role] = graph.start_spec(node, **(hosts.placement(node.role) if hosts else {}))
-        end = procs[spec.end_role]
-        deadline = t0 + args.timeout
-        last_report = t0
-        while end.alive():
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"closed loop did not finish in {args.timeout} s; logs in {log_dir}")
-            if faults:
-                faults.tick(hosts, end)
-            for node in graph.nodes:
-                if node is not end and not node.alive():
-                    if hosts and hosts.remote(node):    # the other host's: the plant must notice
-                        continue
-                    raise completeness.node_failure(node)     # the recorder's disk full: exit 2
-            if time.monotonic() - last_report > 10 and not args.quiet:
-                last_report = time.monotonic()
-                print(f"  ... {last_report - t0:.0f} s wall", flush=True)
-            time.sleep(0.2)
-        codes = graph.stop(last=spec.stop_last)   # the recorder gets what the others send to the end
-    wall = time.monotonic() - t0
-    if codes.get(spec.end_role) == PLANT_EXIT_CONTROLLER_LOST and spec.end_role == "plant":
-        said = [ln.split("]: ", 1)[-1] for ln in graph.node("plant").output().splitlines() if " lost: " in ln]
-        raise ControllerLost(f"plant: {said[-1] if said else 'its controller was lost'}; logs in {log_dir}")
-    if codes.get(spec.end_role) != 0:
-        raise RuntimeError(f"{spec.end_role} exited with {codes.get(spec.end_role)}; logs in {log_dir}")
-    # the bag is read through every producer's key (sfc_cli.authenticated): its forged samples (a
-    # rogue's, kept as evidence) count in no KPI; the open-loop node signs nothing to verify
-    return {"bag": args.out, "wall_s": wall, "exit_codes": codes, "logs": log_dir,
-            "scenario": scenario, "keyring": "" if open_loop else rings["recorder"]}
+    """The experiment of an ``sfc run`` command line without the analysis' figures, as a dict
+    (bag, wall_s, exit_codes, logs, scenario, keyring, verdict). For the benchmarks
+    (sfc_cli.bench_sweep) that still take an argparse namespace; everything else calls
+    sfc_experiments.run_experiment with a RunRequest."""
+    res = run_experiment(request_from_args(args, analyze=False))
+    return {"bag": res.bag, "wall_s": res.wall_s, "exit_codes": res.exit_codes, "logs": res.logs,
+            "scenario": res.scenario, "keyring": res.keyring, "verdict": res.verdict}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default=DEFAULT_SCENARIO,
                         help="scenario name (sfc_bringup/scenarios/<name>.yaml) or YAML path "
                              f"(default {DEFAULT_SCENARIO})")
-    parser.add_argument("--model", choices=("nn", "cqr", "bll"), default="cqr", help="surrogate in the MPC")
+    parser.add_argument("--model", choices=model_kinds(), default="cqr", help="surrogate in the MPC")
     parser.add_argument("--model-path", default="", help="artifact JSON (default sfc_mpc_node/models/<model>.json)")
     parser.add_argument("--steps", type=int, default=None, help="control steps (default: the scenario's)")
     parser.add_argument("--warmup-steps", type=int, default=None,
@@ -132,6 +125,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--d90-max-um", type=float, default=None,
                         help="soft upper bound on d90 [um] (default: the scenario's)")
     parser.add_argument("--seed", type=int, default=None, help="plant seed (default: the scenario's)")
+    parser.add_argument("--mpc-solver", default=None, metavar="NAME",
+                        help="the MPC node's solver parameter (default: the node's; sfc_bringup/config/mpc.yaml)")
     parser.add_argument("--domain-id", type=int, default=int(os.environ.get("SFC_DOMAIN_ID", "91")),
                         help="private ROS_DOMAIN_ID of the run")
     parser.add_argument("--lockstep-timeout", type=float, default=None,
@@ -149,40 +144,61 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true")
 
 
-def no_record_summary(result: dict, scenario: Scenario) -> str:
+def no_record_summary(result: RunResult) -> str:
     """What ``sfc run --no-record`` prints at the end: the steps run, no bag, no KPIs."""
-    return (f"sfc run: steps 0..{scenario.max_steps} ({scenario.warmup_steps} warm-up, "
-            f"{scenario.control_steps} control) in {result['wall_s']:.1f} s wall; no bag "
-            f"(--no-record), so no KPIs; logs in {result['logs']}")
+    sc = result.scenario
+    return (f"sfc run: steps 0..{sc.max_steps} ({sc.warmup_steps} warm-up, "
+            f"{sc.control_steps} control) in {result.wall_s:.1f} s wall; no bag "
+            f"(--no-record), so no KPIs; logs in {result.logs}")
 
 
-def bad_input(args) -> str | None:
-    """The problem of a command line that cannot give a run, found before any node starts (one line
-    naming it), or None: a ROS_DOMAIN_ID outside 0..232, a --model-path that is missing or not an
-    artifact of --model (random bytes made the MPC die and the run wait 120 s for it), an --out that
-    exists (a bag or any other file; with --no-record only a non-directory is in the way)."""
-    if not 0 <= int(args.domain_id) <= 232:
-        return f"--domain-id {args.domain_id}: a ROS_DOMAIN_ID is 0 to 232"
-    model_path = args.model_path or str(paths.model_path(args.model))
-    from sfc_mpc_node.surrogate.artifact import load_artifact
+def report(prog: str, result: RunResult, as_json: bool = False) -> int:
+    """Print what ``sfc run`` prints of a result; its exit code (the verdict's)."""
+    v = result.verdict
+    if v.controller_lost:
+        print(f"{prog}: {v.controller_lost}", file=sys.stderr)
+        return int(v.exit_code)
+    if not result.request.record:
+        print(no_record_summary(result))
+        return int(v.exit_code)
+    check = result.completeness
+    if not result.kpis:                     # an incomplete bag without --allow-incomplete
+        for line in check.lines() + result.alarms.lines():
+            print(f"{prog}: {line}", file=sys.stderr)
+        print(f"{prog}: {result.bag} is incomplete: no KPIs (--allow-incomplete to compute them anyway)",
+              file=sys.stderr)
+        return int(v.exit_code)
+    from sfc_experiments.kpi import format_kpis
 
-    try:
-        art = load_artifact(model_path)
-    except ValueError as exc:
-        return f"--model-path: {exc}"
-    if art.kind != args.model:
-        return f"--model-path {model_path}: holds a {art.kind!r} artifact, --model is {args.model!r}"
-    if os.path.lexists(args.out) and (args.record or not os.path.isdir(args.out)):
-        what = "a directory" if os.path.isdir(args.out) else "a file"
-        return f"--out {args.out}: exists ({what}); choose another --out"
-    return None
+    print(json.dumps(result.kpis, indent=2) if as_json else "\n".join(
+        [format_kpis(result.request.model, result.kpis)] + check.table_lines()))
+    print(f"bag: {result.bag}")
+    for code, text in v.reasons:            # what the plant applied: the controller's only, ...
+        if code == Exit.REJECTED and not text.startswith("incomplete"):
+            print(f"{prog}: WARNING: {text}", file=sys.stderr)
+    for line in result.alarms.lines():
+        print(f"{prog}: {line}", file=sys.stderr)
+    return int(v.exit_code)
 
 
-def default_out(prefix: str) -> str:
-    return str(paths.runs_dir() / f"{prefix}_{time.strftime('%Y%m%d-%H%M%S')}")
+def fail(prog: str, exc: BaseException) -> int:
+    """The one line and the exit code of a run that raised one of the errors the CLI expects."""
+    if isinstance(exc, ConfigError):
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return int(Exit.CONFIG)
+    if isinstance(exc, OUTPUT_FAILED):
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return int(Exit.CONFIG)
+    if isinstance(exc, RUN_FAILED):
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return int(Exit.FAILED)
+    if isinstance(exc, OSError):              # e.g. the analysis: disk full
+        print(f"{prog}: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return int(Exit.CONFIG)
+    raise exc
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: Optional[list] = None) -> int:
     parser = argparse.ArgumentParser(prog="sfc run", description=__doc__.splitlines()[0])
     add_arguments(parser)
     parser.add_argument("--out", default="",
@@ -197,60 +213,9 @@ def main(argv: list[str] | None = None) -> int:
                              "complete: false with the missing counts) instead of exit code 3")
     args = parser.parse_args(argv)
     try:
-        scenario = scenario_from_args(args)
-    except ValueError as exc:
-        print(f"sfc run: {exc}", file=sys.stderr)
-        return 2
-    args.out = args.out or default_out(f"{scenario.name}_{args.model}{'_open_loop' if args.open_loop else ''}")
-    problem = bad_input(args)
-    if problem is not None:          # before any node starts: one line, exit 2
-        print(f"sfc run: {problem}", file=sys.stderr)
-        return 2
-    try:
-        result = run_closed_loop(args)
-        if not args.record:      # no bag: nothing to check or analyse
-            print(no_record_summary(result, scenario))
-            return 0
-        # an authority alarm during the run (a rogue on an input or /sfc/setpoint, forged or replayed
-        # samples refused, a second /clock) ends the run with EXIT_ALARM, before any other code
-        alarms = alarms_in_bag(result["bag"]) if args.record else AlarmSummary()
-        # every control step's messages in the bag (sfc_cli.completeness), else exit 3
-        check = completeness.check_bag(result["bag"], scenario.max_steps, result["keyring"]) \
-            if args.record else None
-        if check is not None and not check.complete and not args.allow_incomplete:
-            for line in check.lines() + alarms.lines():
-                print(f"sfc run: {line}", file=sys.stderr)
-            print(f"sfc run: {result['bag']} is incomplete: no KPIs (--allow-incomplete to "
-                  "compute them anyway)", file=sys.stderr)
-            return EXIT_ALARM if alarms.any else 3
-        from sfc_cli.kpi import format_kpis, kpis_from_bag
-
-        kpis = kpis_from_bag(result["bag"], scenario.d90_max_m, result["keyring"])
-    except ControllerLost as exc:
-        print(f"sfc run: {exc}", file=sys.stderr)
-        return EXIT_CONTROLLER_LOST
-    except (OutputError, BagError) as exc:     # the output directory or the bag: exit 2
-        print(f"sfc run: {exc}", file=sys.stderr)
-        return 2
-    except (FileNotFoundError, FileExistsError, RuntimeError, TimeoutError, ValueError) as exc:
-        print(f"sfc run: {exc}", file=sys.stderr)
-        return 1
-    except OSError as exc:                       # e.g. the analysis: disk full
-        print(f"sfc run: {exc.filename or args.out}: {exc.strerror or exc}", file=sys.stderr)
-        return 2
-    if check is not None:
-        check.mark(kpis)
-    kpis["wall_s"] = result["wall_s"]
-    print(json.dumps(kpis, indent=2) if args.json else "\n".join(
-        [format_kpis(args.model, kpis)] + (check.table_lines() if check is not None else [])))
-    print(f"bag: {result['bag']}")
-    from sfc_cli.kpi import applied_warnings  # what the plant applied: the controller's only
-
-    warnings = applied_warnings(kpis, allow_holds=args.allow_holds)
-    for line in warnings:
-        print(f"sfc run: WARNING: {line}", file=sys.stderr)
-    for line in alarms.lines():
-        print(f"sfc run: {line}", file=sys.stderr)
-    if alarms.any:
-        return EXIT_ALARM
-    return 3 if warnings else 0
+        request = request_from_args(args)
+        request = dataclasses.replace(request, out=out_of(request, scenario_of(request)))
+        result = run_experiment(request)
+    except EXPECTED as exc:
+        return fail("sfc run", exc)
+    return report("sfc run", result, args.json)

@@ -15,8 +15,9 @@ bags:
   [mL/min] below; open loop left, closed loop right;
 * ``tracking.txt`` / ``tracking.json`` in the output folder, and each bag's own analysis.
 
-Exit code 3 (after writing everything) when a run's plant applied flows that were not its
-controller's (held steps, another source: sfc_cli.kpi.applied_warnings), as ``sfc run``.
+Every run has its verdict (sfc_experiments.verdict, as ``sfc run``): a rejected run (held steps,
+flows from another source, an incomplete bag, an alarm, ...) is named under the table and the exit
+code (after writing everything) is the most serious verdict's (3 for held steps).
 """
 from __future__ import annotations
 
@@ -45,8 +46,8 @@ def d50_target_of(scenario) -> float:
 
 def tracking_errors(tabs: dict, target_m: float) -> dict:
     """d50 tracking error of a run from its topic tables: the measured outlet d50 at the steps of
-    the counted MPC answers (warm-up as in sfc_cli.kpi) against ``target_m``."""
-    from sfc_cli.kpi import _state_valid
+    the counted MPC answers (warm-up as in sfc_experiments.kpi) against ``target_m``."""
+    from sfc_experiments.kpi import _state_valid
 
     diag, outlet = tabs.get(DIAG), tabs.get(OUTLET)
     if diag is None or diag.empty or outlet is None or outlet.empty:
@@ -144,48 +145,54 @@ def format_comparison(rows: list) -> str:
     return "\n".join(lines)
 
 
-def compare(args, scenario, out_dir: str) -> int:
-    """Run the open and the closed loop of ``scenario`` for each seed (``args.seeds``, default the
-    scenario's), write the table, JSON and the figure (of the first seed) into ``out_dir``."""
-    from sfc_bags.analyze import load_tables
-    from sfc_cli.authenticated import bag_filter
-    from sfc_cli.kpi import applied_warnings, kpis_from_bag
-    from sfc_cli.run import run_closed_loop
+def compare(base, scenario, out_dir: str, seeds=None, model: str = "nn") -> int:
+    """Run the open and the closed loop of ``scenario`` (``base``: the sweep's
+    sfc_experiments.RunRequest) with the surrogate ``model`` for each seed (default the
+    scenario's), write the table, JSON and the figure (of the first seed) into ``out_dir``. The
+    exit code is the most serious of the runs' verdicts (sfc_experiments.exits)."""
+    import dataclasses
 
-    model = args.models[0]
+    from sfc_bags.analyze import load_tables
+    from sfc_cli.run import EXPECTED, fail
+    from sfc_experiments import run_experiment
+    from sfc_experiments.authenticated import bag_filter
+    from sfc_experiments.exits import worst
+
     target = d50_target_of(scenario)
     if scenario.mpc_parameters().get("objective") != "tracking":
         print(f"sfc sweep: note: scenario {scenario.name} does not set objective: tracking; the errors are "
               f"against d50 = {target * 1e6:.0f} um all the same", file=sys.stderr)
-    seeds = list(getattr(args, "seeds", None) or [scenario.seed])
-    rows, first, warnings = [], {}, []
+    seeds = list(seeds or [scenario.seed])
+    rows, first, rejected = [], {}, []
     for seed in seeds:
-        args.seed = seed
         for label, open_loop in (("open_loop", True), ("closed_loop", False)):
-            args.model, args.model_path, args.open_loop = model, "", open_loop
-            args.out = os.path.join(out_dir, label if len(seeds) == 1 else f"{label}_seed{seed}")
+            out = os.path.join(out_dir, label if len(seeds) == 1 else f"{label}_seed{seed}")
+            request = dataclasses.replace(base, model=model, model_path="", open_loop=open_loop, seed=seed, out=out)
             print(f"{scenario.name}, {model.upper()} {LABELS[label]}: {scenario.control_steps} steps, seed {seed}, "
-                  f"d50 target {target * 1e6:.0f} um; bag {args.out}", flush=True)
+                  f"d50 target {target * 1e6:.0f} um; bag {request.out}", flush=True)
             try:
-                run = run_closed_loop(args)
-                kpis = kpis_from_bag(run["bag"], scenario.d90_max_m, run["keyring"])
-                tabs = load_tables(run["bag"], only=TRACKING_TOPICS, keep=bag_filter(run["keyring"]))
+                run = run_experiment(request)
+                if not run.bag:
+                    raise RuntimeError(f"{label}: {run.verdict.label()}")
+                tabs = load_tables(run.bag, only=TRACKING_TOPICS, keep=bag_filter(run.keyring))
                 err = tracking_errors(tabs, target)
-            except (FileNotFoundError, FileExistsError, RuntimeError, TimeoutError, ValueError) as exc:
-                print(f"sfc sweep: {label}: {exc}", file=sys.stderr)
-                return 1
-            rows.append(dict(controller=label, seed=seed, model=model, wall_s=run["wall_s"], bag=run["bag"],
+            except EXPECTED as exc:
+                return fail(f"sfc sweep: {label}", exc)
+            kpis = run.kpis
+            rows.append(dict(controller=label, seed=seed, model=model, wall_s=run.wall_s, bag=run.bag,
                              d90_violation_share=kpis.get("violation_share"), fallbacks=kpis.get("fallbacks"),
                              applied_mpc_share=kpis.get("applied_mpc_share"),
-                             solve_time_max_s=kpis.get("solve_time_max_s"), **err))
-            # the comparison holds only if the plant applied this controller's flows (not held ones)
-            warnings += [f"{label}, seed {seed}: {w}" for w in applied_warnings(kpis)]
+                             solve_time_max_s=kpis.get("solve_time_max_s"), verdict=run.verdict.to_dict(), **err))
+            # the comparison holds only for runs the verdict accepts (e.g. the plant applied this
+            # controller's flows, not held ones)
+            if not run.verdict.accepted:
+                rejected.append((f"{label}, seed {seed}", run.verdict))
             if seed == seeds[0]:
                 first[label] = (tabs, err)
             print(f"  d50 RMSE {err['d50_rmse_um']:.1f} um, mean abs {err['d50_mean_abs_um']:.1f} um; "
-                  f"{run['wall_s']:.0f} s wall", flush=True)
+                  f"{run.wall_s:.0f} s wall; {run.verdict.label()}", flush=True)
     fig = comparison_figure(first, target, os.path.join(out_dir, "tracking.png"))
-    table = format_comparison(rows)
+    table = "\n".join([format_comparison(rows)] + [f"{who}: {v.label()}" for who, v in rejected])
     print()
     print(table)
     with open(os.path.join(out_dir, "tracking.txt"), "w") as fh:
@@ -193,6 +200,7 @@ def compare(args, scenario, out_dir: str) -> int:
     with open(os.path.join(out_dir, "tracking.json"), "w") as fh:
         json.dump({"scenario": scenario.name, "model": model, "d50_target_m": target, "runs": rows}, fh, indent=2)
     print(f"\nfigure: {fig}\nbags and table: {out_dir}")
-    for line in warnings:
-        print(f"sfc sweep: WARNING: {line}", file=sys.stderr)
-    return 3 if warnings else 0
+    for who, verdict in rejected:
+        for _, text in verdict.reasons:
+            print(f"sfc sweep: WARNING: {who}: {text}", file=sys.stderr)
+    return int(worst(v.exit_code for _, v in rejected))

@@ -1,5 +1,5 @@
 """When the estimator hands over a NARX state (no ROS import): the estimator node's logic per
-message, which the node and the in-process closed loop (sfc_cli.inprocess) both run.
+message, which the node and the in-process closed loop (sfc_experiments.inprocess) both run.
 
 The state of step k is released once the measurement y_k, the applied input u_{k-1} and (with
 ``wait_for_feed_each_sample``) the feed of t_k are in. A measurement that breaks the history is

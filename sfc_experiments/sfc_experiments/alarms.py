@@ -2,7 +2,7 @@
 
 The plant's ``sfc_plant: command authority`` status and every node's ``<node>: input authentication``
 status on /diagnostics are ERROR while an alarm holds (a foreign publisher on a topic the node
-consumes, forged / replayed / unsigned samples refused). ``sfc run`` ends with :data:`EXIT_ALARM`
+consumes, forged / replayed / unsigned samples refused). ``sfc run`` ends with ``sfc_experiments.exits.Exit.ALARM``
 when any of them was ERROR during the run, after printing one line per status name with the
 number of ERROR reports and the first one's message (which names the publisher).
 """
@@ -11,8 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Dict, List
 
-#: the exit code of ``sfc run`` for a run with an authority alarm (3: holds / incomplete bag)
-EXIT_ALARM = 4
 #: the statuses that carry authority alarms
 SUFFIXES = (": command authority", ": input authentication")
 _ERROR = 2

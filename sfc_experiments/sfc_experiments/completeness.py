@@ -88,9 +88,9 @@ class Completeness:
 def steps_in_bag(bag, keyring_file: str = "") -> Tuple[Dict[str, set], object]:
     """(kind -> the step numbers of its messages in the bag, the controller's setpoints only, and
     "held" -> the steps the plant reports as held; the bag's reader). ``keyring_file``: only the
-    samples that verify count (sfc_cli.authenticated: a forged sample cannot fill a lost step)."""
+    samples that verify count (sfc_experiments.authenticated: a forged sample cannot fill a lost step)."""
     from sfc_bags.reader import open_bag
-    from sfc_cli.authenticated import bag_filter
+    from sfc_experiments.authenticated import bag_filter
 
     keep = bag_filter(keyring_file)
     reader = open_bag(bag)

@@ -151,9 +151,9 @@ def case_study_figure(tabs: dict, path) -> Path | None:
 
 def bag_figures(bag, out_dir, keyring_file: str = "") -> list[Path]:
     """The control figures of a bag into ``<out_dir>/figures/`` (none without MPC diagnostics);
-    ``keyring_file``: drawn from the authenticated samples only (sfc_cli.authenticated)."""
+    ``keyring_file``: drawn from the authenticated samples only (sfc_experiments.authenticated)."""
     from sfc_bags.analyze import load_tables
-    from sfc_cli.authenticated import bag_filter
+    from sfc_experiments.authenticated import bag_filter
 
     tabs = load_tables(bag, only=FIGURE_TOPICS, keep=bag_filter(keyring_file))
     made = case_study_figure(tabs, Path(out_dir) / "figures" / CASE_STUDY_PNG)

@@ -157,8 +157,8 @@ class InProcessRun:
                 topics.MPC_DIAGNOSTICS: diag}
 
     def kpis(self) -> dict:
-        """The control KPIs of the run, computed as from a bag (sfc_cli.kpi.control_kpis)."""
-        from sfc_cli.kpi import control_kpis
+        """The control KPIs of the run, computed as from a bag (sfc_experiments.kpi.control_kpis)."""
+        from sfc_experiments.kpi import control_kpis
 
         return control_kpis(self.tables())
 

@@ -18,13 +18,19 @@ The KPIs come from three topics of the bag (tables of ``sfc_bags.analyze.load_ta
   the previous setpoint, a lockstep miss) and ``applied_other_share`` (anything else: a manual or
   unknown source) over the control steps (the applied steps from the first counted MPC answer on);
   ``applied_hold_steps`` / ``applied_other_steps`` count them over the whole run, warm-up included
-  (what :func:`applied_warnings` checks; ``sfc run`` exits 3 on them).
+  (what the run's verdict checks, sfc_experiments.verdict; ``sfc run`` exits 3 on them).
+* ``deadline_passed_steps``: MPC answers that were fallbacks because the wall-clock ``deadline_s``
+  passed (their ``fallback_reason`` starts with :data:`DEADLINE_REASON`), over the whole run.
+* ``solver_used``: how many answers each NLP solver gave (the diagnostics' ``solver_used``; absent in
+  bags from before the field); ``solver_fallbacks``: the answers by ipopt while the run asked for
+  sqp (:data:`SOLVER_FALLBACK`), when the requested solver is known.
 """
 from __future__ import annotations
 
 import json
 import math
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -102,32 +108,36 @@ def applied_kpis(applied, first_step: int) -> dict:
     return out
 
 
-def applied_warnings(kpis: dict, allow_holds: bool = False) -> list[str]:
-    """Why the applied flows were not all the controller's (empty: they were): steps held (unless
-    ``allow_holds``), applied from another source, or answered with the fallback for want of an
-    authenticated state. ``sfc run`` prints them and exits 3."""
-    out = []
-    n_other, n_hold = kpis.get("applied_other_steps", 0), kpis.get("applied_hold_steps", 0)
-    if n_other:
-        out.append(f"{n_other} step(s) applied flows that came neither from the MPC nor from its fallback "
-                   f"({100 * kpis.get('applied_other_share', 0.0):.1f} % of the control steps; "
-                   f"/sfc/plant/applied_setpoint source other than mpc / fallback)")
-    if n_hold and not allow_holds:
-        out.append(f"{n_hold} step(s) held the previous setpoint (lockstep misses: "
-                   f"{100 * kpis.get('applied_hold_share', 0.0):.1f} % of the control steps); "
-                   "--allow-holds accepts them")
-    n_unauth = kpis.get("unauthenticated_input_steps", 0)
-    if n_unauth:
-        out.append(f"{n_unauth} step(s) answered with the MPC's fallback: no authenticated NARX state came for "
-                   "them, only forged / replayed ones (refused; docs/authority.md)")
+#: how the MPC's fallback_reason of an answer whose deadline passed starts
+#: (sfc_mpc_node.mpc.controller: "deadline exceeded: <t> s > <deadline> s")
+DEADLINE_REASON = "deadline exceeded"
+#: (requested solver, the solver that answered instead): a solver fallback
+SOLVER_FALLBACK = ("sqp", "ipopt")
+
+
+def solver_kpis(diag, requested_solver: Optional[str] = None) -> dict:
+    """``deadline_passed_steps``, and with the diagnostics' ``solver_used`` field the answers per
+    solver and (``requested_solver`` known) ``solver_fallbacks``; see the module docstring."""
+    out = {"deadline_passed_steps": 0}
+    if "fallback_reason" in diag:
+        out["deadline_passed_steps"] = int(diag["fallback_reason"].astype(str).str.startswith(DEADLINE_REASON).sum())
+    if "solver_used" in diag:
+        used = diag["solver_used"].astype(str)
+        out["solver_used"] = {str(k): int(n) for k, n in sorted(used.value_counts().items())}
+        if requested_solver is not None:
+            out["solver_requested"] = requested_solver
+            out["solver_fallbacks"] = int((used == SOLVER_FALLBACK[1]).sum()) \
+                if requested_solver == SOLVER_FALLBACK[0] else 0
     return out
 
 
-def control_kpis(tabs: dict) -> dict:
-    """The KPIs (see the module docstring) from topic tables; {} without MPC diagnostics."""
+def control_kpis(tabs: dict, requested_solver: Optional[str] = None) -> dict:
+    """The KPIs (see the module docstring) from topic tables; {} without MPC diagnostics.
+    ``requested_solver``: the MPC's ``solver`` parameter of the run (for ``solver_fallbacks``)."""
     diag = tabs.get(DIAG)
     if diag is None or diag.empty:
         return {}
+    solver = solver_kpis(diag, requested_solver)
     lim = _d90_limit(diag)
     valid = _state_valid(diag, tabs.get(NARX))
     if valid is None:
@@ -139,7 +149,8 @@ def control_kpis(tabs: dict) -> dict:
     unauth = _unauthenticated_steps(diag)
     if counted.empty:
         return {"steps": 0, "warmup_steps": warmup, "warmup_source": source, "d90_limit_m": lim,
-                "unauthenticated_input_steps": unauth, **applied_kpis(tabs.get(APPLIED), np.iinfo(np.int64).max)}
+                "unauthenticated_input_steps": unauth, **solver,
+                **applied_kpis(tabs.get(APPLIED), np.iinfo(np.int64).max)}
     outlet = tabs.get(OUTLET)
     d90 = np.array([])
     if outlet is not None and not outlet.empty:
@@ -163,6 +174,7 @@ def control_kpis(tabs: dict) -> dict:
         "failed_solves": int((~counted["success"].astype(bool)).sum()),
         "fallbacks": int(counted["fallback"].astype(bool).sum()),
         "unauthenticated_input_steps": unauth,
+        **solver,
         **applied_kpis(tabs.get(APPLIED), int(counted["step"].iloc[0])),
     }
 
@@ -177,17 +189,17 @@ def _unauthenticated_steps(diag) -> int:
     return int(diag["fallback_reason"].astype(str).str.startswith(NO_AUTHENTICATED_STATE).sum())
 
 
-def bag_kpis(bag, keyring_file: str = "") -> dict:
+def bag_kpis(bag, keyring_file: str = "", requested_solver: Optional[str] = None) -> dict:
     """The KPIs of a bag ({} without MPC diagnostics). With ``keyring_file`` (the run's
-    recorder.keyring) only the samples that verify count (sfc_cli.authenticated: a rogue's forged
+    recorder.keyring) only the samples that verify count (sfc_experiments.authenticated: a rogue's forged
     outlet or diagnostics in the bag change no KPI) and the KPIs say so: ``authenticated_samples``
     True, ``refused_samples`` / ``refused_by_topic`` what was left out. Raises
     sfc_bags.reader.BagError, sfc_contract.loop_auth.KeyFileError."""
     from sfc_bags.analyze import load_tables
-    from sfc_cli.authenticated import bag_filter
+    from sfc_experiments.authenticated import bag_filter
 
     keep = bag_filter(keyring_file)
-    kpis = control_kpis(load_tables(bag, only=KPI_TOPICS, keep=keep))
+    kpis = control_kpis(load_tables(bag, only=KPI_TOPICS, keep=keep), requested_solver)
     if kpis and keep is not None:
         kpis.update(authenticated_samples=True, refused_samples=int(sum(keep.refused.values())),
                     refused_by_topic=dict(sorted(keep.refused.items())))
@@ -210,6 +222,12 @@ def summary_lines(kpis: dict) -> list[str]:
            f"  solve time mean / max:             {k['solve_time_mean_s']:.3f} / "
            f"{k['solve_time_max_s']:.3f} s",
            f"  failed solves / fallbacks:         {k['failed_solves']} / {k['fallbacks']}"]
+    if k.get("deadline_passed_steps"):
+        out.append(f"  answers past the MPC deadline:     {k['deadline_passed_steps']} (fallbacks)")
+    if "solver_used" in k:
+        out.append("  answers per solver:                " + ", ".join(f"{n} {s}" for s, n in k["solver_used"].items())
+                   + (f" (asked for {k['solver_requested']}: {k['solver_fallbacks']} solver fallback(s))"
+                      if "solver_requested" in k else ""))
     if k.get("invalid_state_steps"):
         out.append(f"  answers to a not valid state:      {k['invalid_state_steps']} (counted)")
     if "applied_steps" in k:
@@ -235,19 +253,20 @@ def write_kpis(kpis: dict, out_dir) -> Path:
     return path
 
 
-def kpis_from_bag(bag: str, d90_max_m: float | None = None, keyring_file: str = "") -> dict:
+def kpis_from_bag(bag: str, d90_max_m: float | None = None, keyring_file: str = "",
+                  requested_solver: Optional[str] = None) -> dict:
     """Analyse a run's bag (tables and figures under ``<bag>/analysis``, see sfc_bags.analyze) and
     return its KPIs with ``figures`` and ``complete``; ``keyring_file``: KPIs and figure from the
     authenticated samples only (:func:`bag_kpis`). RuntimeError without MPC diagnostics or when
     the diagnostics' d90 limit is not ``d90_max_m``."""
     from sfc_bags.analyze import analyze
 
-    kpis = bag_kpis(bag, keyring_file)
+    kpis = bag_kpis(bag, keyring_file, requested_solver)
     if not kpis:
         raise RuntimeError(f"{bag}: no {DIAG} recorded, so no control KPIs")
     if d90_max_m is not None and not math.isclose(kpis["d90_limit_m"], d90_max_m, rel_tol=1e-9):
         raise RuntimeError(f"{bag}: d90 limit in the diagnostics {kpis['d90_limit_m']} != requested {d90_max_m}")
-    from sfc_cli.figures import bag_figures
+    from sfc_experiments.figures import bag_figures
 
     made = []
 
@@ -292,25 +311,40 @@ APPLIED_ROWS = (
 )
 
 
-def format_table2(results: dict[str, dict]) -> str:
-    """results: model -> kpis. One column pair (ours | paper) per model."""
+def format_table2(results: dict[str, dict], verdicts: Optional[dict] = None) -> str:
+    """results: model -> kpis. One column pair (ours | paper) per model. ``verdicts``: model ->
+    sfc_experiments.verdict.Verdict: a "verdict" row (accepted / REJECTED) on top and, under the
+    table, one "rejected: <reason>" line per rejected model."""
     models = list(results)
+    verdicts = dict(verdicts or {})
     head = f"{'case study 1':<26}" + "".join(f"{m.upper() + ' ours':>14}{m.upper() + ' paper':>13}" for m in models)
     lines = [head, "-" * len(head)]
+    if verdicts:
+        lines.append(f"{'verdict':<26}" + "".join(
+            f"{('accepted' if verdicts[m].accepted else 'REJECTED') if m in verdicts else '-':>14}{'-':>13}"
+            for m in models))
     for label, key, kind in ROWS:
         row = f"{label:<26}"
         for m in models:
             paper = PAPER_TABLE2.get(m, {}).get(key)
             row += f"{_fmt(results[m].get(key), kind):>14}{_fmt(paper, kind) if paper is not None else '-':>13}"
         lines.append(row)
-    extra = "".join(f"{results[m].get('fallbacks', 0):>14}{'-':>13}" for m in models)
+    extra = "".join(f"{_count(results[m].get('fallbacks')):>14}{'-':>13}" for m in models)
     lines.append(f"{'fallback setpoints':<26}" + extra)
+    if any("solver_fallbacks" in results[m] for m in models):
+        lines.append(f"{'solver fallbacks':<26}" + "".join(
+            f"{_count(results[m].get('solver_fallbacks')):>14}{'-':>13}" for m in models))
     for label, key in APPLIED_ROWS:
         lines.append(f"{label:<26}" + "".join(f"{_fmt(results[m].get(key), 'pct'):>14}{'-':>13}"
                                               for m in models))
     lines.append("stage cost: ours = -1e5 d50[m] - 1e3 mdot_PM[kg/s] + 1e2 mdot_TM[kg/s] (SI weights); "
                  "the paper's is scaled differently")
+    lines += [f"{m.upper()}: {verdicts[m].label()}" for m in models if m in verdicts and not verdicts[m].accepted]
     return "\n".join(lines)
+
+
+def _count(value) -> str:
+    return "-" if value is None else str(int(value))
 
 
 def format_kpis(model: str, kpis: dict) -> str:

@@ -60,6 +60,8 @@ ROSDEP_KEYS = {
 NOT_PACKAGES = {
     "sfc_cli": "the sfc command line (bin/sfc), not a ROS package; it uses the packages, not the "
                "other way round",
+    "sfc_experiments": "the experiment layer (a plain Python package under sfc_cli), not a ROS package; "
+                       "it uses the packages, not the other way round",
     "conftest": "the test suite's setup", "support": "the test suite's helpers",
 }
 

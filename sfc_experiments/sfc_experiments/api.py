@@ -1,0 +1,265 @@
+"""``run_experiment(RunRequest) -> RunResult``: one closed-loop experiment and its verdict.
+
+The graph runner starts the nodes of ``sfc_contract.graph.closed_loop_graph`` (the specification
+the launch file starts) as processes on the request's private ROS domain, waits for the plant's
+last step, stops the others (the recorder last) and then reads the bag: the authority alarms
+(:mod:`.alarms`), whether every step's messages are there (:mod:`.completeness`), the KPIs
+(:mod:`.kpi`, with the analysis' tables and figures in ``<bag>/analysis``) and from all of them
+the :class:`~sfc_experiments.verdict.Verdict` (:func:`~sfc_experiments.verdict.judge`). The
+in-process runner runs the nodes' ROS-free logic in this process (:mod:`.inprocess`, no bag).
+
+Lockstep results must not depend on the machine's load: the plant's clock waits for every answer,
+so the MPC's wall-clock ``deadline_s`` is the scenario's choice. Unless the scenario's ``mpc``
+mapping sets one, the controller runs with ``deadline_s`` 0 (:data:`NO_DEADLINE_S`: no deadline;
+set by the graph specification, sfc_contract.graph, so that ``ros2 launch`` runs the same); a
+deadline the scenario sets and an answer passes is an item of the verdict.
+
+Raises :class:`~sfc_experiments.errors.ConfigError` for a request that cannot give a run (before
+any node starts), sfc_contract.outputs.OutputError / sfc_bags.reader.BagError for an output or a
+bag that cannot be written or read, RuntimeError / TimeoutError for a run that did not finish.
+"""
+from __future__ import annotations
+
+import os
+import time
+from typing import Optional
+
+from sfc_contract import paths
+from sfc_contract.graph import NO_DEADLINE_S
+from sfc_contract.scenario import Scenario, load_scenario
+
+from .errors import ConfigError
+from .request import RunRequest, RunResult
+from .verdict import judge
+
+__all__ = ["NO_DEADLINE_S", "check_request", "model_kinds", "mpc_solvers", "run_experiment", "scenario_of"]
+#: what the plant prints when its controller was gone (sfc_plant.lockstep: "... lost: ...")
+CONTROLLER_LOST_MARK = " lost: "
+
+
+def model_kinds() -> tuple:
+    """The surrogate kinds (their one home: sfc_mpc_node.surrogate.artifact.KINDS)."""
+    from sfc_mpc_node.surrogate.artifact import KINDS
+
+    return tuple(KINDS)
+
+
+def mpc_solvers() -> tuple:
+    """The values the MPC's ``solver`` parameter takes (MpcConfig's field, their one home)."""
+    from sfc_contract.config import param_specs
+    from sfc_mpc_node.mpc import MpcConfig
+
+    spec = next(s for s in param_specs(MpcConfig) if s.name == "solver")
+    return tuple(spec.choices or ())
+
+
+def scenario_of(request: RunRequest) -> Scenario:
+    """The experiment as it runs: the request's scenario with its overrides and the requested MPC
+    solver (the deadline: :data:`NO_DEADLINE_S` unless the scenario sets one, sfc_contract.graph)."""
+    try:
+        scenario = request.scenario if isinstance(request.scenario, Scenario) else load_scenario(request.scenario)
+        scenario = scenario.with_overrides(
+            seed=request.seed, control_steps=request.control_steps, warmup_steps=request.warmup_steps,
+            lockstep_timeout_s=request.lockstep_timeout_s, d90_max_m=request.d90_max_m)
+    except ValueError as exc:            # the scenario file or an override: what the user wrote
+        raise ConfigError(str(exc)) from None
+    if request.mpc_solver is None:
+        return scenario
+    return scenario.with_overrides(mpc=dict(scenario.mpc, solver=request.mpc_solver))
+
+
+def default_out(prefix: str) -> str:
+    """A new run directory under bags/runs (sfc_contract.paths.runs_dir)."""
+    return str(paths.runs_dir() / f"{prefix}_{time.strftime('%Y%m%d-%H%M%S')}")
+
+
+def out_of(request: RunRequest, scenario: Scenario) -> str:
+    return request.out or default_out(f"{scenario.name}_{request.model}{'_open_loop' if request.open_loop else ''}")
+
+
+def check_request(request: RunRequest, scenario: Optional[Scenario] = None) -> None:
+    """ConfigError (one line naming the option) for a request that cannot give a run, found before
+    any node starts: a model kind that does not exist, a ROS_DOMAIN_ID outside 0..232, a model
+    path that is missing or holds another kind's artifact (random bytes made the MPC die and the
+    run wait 120 s for it), an MPC solver the node does not know, an open loop longer than its
+    planner takes, a bag directory that exists (with no bag: only a non-directory in the way)."""
+    scenario = scenario or scenario_of(request)
+    if request.model not in model_kinds():
+        raise ConfigError(f"--model {request.model!r}: one of {', '.join(model_kinds())}")
+    if request.runner == "graph" and not 0 <= int(request.domain_id) <= 232:
+        raise ConfigError(f"--domain-id {request.domain_id}: a ROS_DOMAIN_ID is 0 to 232")
+    if request.mpc_solver is not None and request.mpc_solver not in mpc_solvers():
+        raise ConfigError(f"--mpc-solver {request.mpc_solver!r}: the MPC's solvers are {', '.join(mpc_solvers())}")
+    if request.artifact is None:
+        from sfc_mpc_node.surrogate.artifact import load_artifact
+
+        model_path = request.model_path or str(paths.model_path(request.model))
+        try:
+            art = load_artifact(model_path)
+        except ValueError as exc:        # load_artifact: missing, unreadable or not an artifact
+            raise ConfigError(f"--model-path: {exc}") from None
+        if art.kind != request.model:
+            raise ConfigError(f"--model-path {model_path}: holds a {art.kind!r} artifact, --model is "
+                              f"{request.model!r}")
+    if request.open_loop:
+        from sfc_mpc_node.open_loop_config import MAX_PLAN_STEPS
+
+        if scenario.control_steps > MAX_PLAN_STEPS:
+            raise ConfigError(f"--open-loop plans all {scenario.control_steps} control steps at once: at most "
+                              f"{MAX_PLAN_STEPS}")
+    out = request.out
+    if request.runner == "graph" and out and os.path.lexists(out) and (request.record or not os.path.isdir(out)):
+        what = "a directory" if os.path.isdir(out) else "a file"
+        raise ConfigError(f"--out {out}: exists ({what}); choose another --out")
+
+
+def requested_solver(spec) -> str:
+    """The ``solver`` the graph's controller node gets: its value in the spec, else its parameter
+    file's, else MpcConfig's default."""
+    from sfc_mpc_node.mpc import MpcConfig
+
+    from .inprocess import file_parameters
+
+    node = spec.controller
+    if "solver" in node.parameters:
+        return str(node.parameters["solver"])
+    if node.params_file:
+        values = file_parameters(node.name, node.params_file)
+        if "solver" in values:
+            return str(values["solver"])
+    return str(MpcConfig().solver)
+
+
+def graph_spec(request: RunRequest, scenario: Scenario, out: str = "", authority_key_file: str = "",
+               keyrings=None):
+    """The graph of this run (sfc_contract.graph.closed_loop_graph, the one the launch file starts)."""
+    from sfc_contract.graph import closed_loop_graph
+
+    return closed_loop_graph(scenario, request.model, model_path=request.model_path, output_dir=out,
+                             record=request.record, live=request.live, live_port=request.live_port,
+                             live_address=request.live_address, open_loop=request.open_loop,
+                             authority_key_file=authority_key_file, authority_keyrings=keyrings)
+
+
+def run_experiment(request: RunRequest) -> RunResult:
+    """Run one experiment and judge it (see the module docstring)."""
+    scenario = scenario_of(request)
+    check_request(request, scenario)
+    if request.runner == "inprocess":
+        return _run_inprocess(request, scenario)
+    return _run_graph(request, scenario)
+
+
+# ------------------------------------------------------------------------------ in process
+def _run_inprocess(request: RunRequest, scenario: Scenario) -> RunResult:
+    from .inprocess import run_inprocess
+    from .kpi import control_kpis
+
+    run = run_inprocess(scenario, request.model, request.model_path, artifact=request.artifact)
+    solver = str(run.config.mpc.solver)
+    kpis = control_kpis(run.tables(), solver)
+    return RunResult(request=request, scenario=scenario, verdict=judge(kpis, allow_holds=request.allow_holds),
+                     kpis=kpis, wall_s=run.wall_s, series=run, requested_solver=solver)
+
+
+# ------------------------------------------------------------------------------ the node graph
+def _run_graph(request: RunRequest, scenario: Scenario) -> RunResult:
+    from sfc_contract.authority import fresh_key_file
+    from sfc_contract.loop_auth import provision_keyrings
+    from sfc_ros.launcher import Graph
+
+    from . import completeness
+
+    out = out_of(request, scenario)
+    graph_spec(request, scenario, out)                     # a missing artifact: before any output
+    log_dir = completeness.prepare_run_output(out, request.record)   # exists / read-only: before any node
+    # command authority (docs/authority.md): a fresh key per run (mode 0600) in the run's log
+    # directory, held by the plant and the one controller it accepts; producer authentication: a
+    # key ring per node (mode 0600) with its own key and its producers' only, fresh per run
+    # (recorder.keyring: every producer's, to check the bag)
+    rings = provision_keyrings(log_dir, roles=("plant", "estimator", "mpc", "recorder"))
+    spec = graph_spec(request, scenario, out, fresh_key_file(os.path.join(log_dir, "authority.key")), rings)
+    solver = requested_solver(spec)
+    t0 = time.monotonic()
+    network = request.network() if request.network is not None else None
+    try:
+        with Graph(request.domain_id, log_dir) as graph:
+            codes = _drive(graph, spec, network, request, t0, log_dir)
+    finally:
+        if network is not None:
+            network.close()
+    wall = time.monotonic() - t0
+    # the bag is read through every producer's key (sfc_experiments.authenticated): its forged
+    # samples (a rogue's, kept as evidence) count in no KPI; the open-loop node signs nothing
+    keyring = "" if request.open_loop else rings["recorder"]
+    result = RunResult(request=request, scenario=scenario, verdict=judge(), bag=out if request.record else "",
+                       logs=log_dir, wall_s=wall, exit_codes=codes, keyring=keyring, requested_solver=solver)
+    lost = _controller_lost(graph, spec, codes)
+    if lost:
+        result.verdict = judge(controller_lost=f"plant: {lost}; logs in {log_dir}")
+        return result
+    if codes.get(spec.end_role) != 0:
+        raise RuntimeError(f"{spec.end_role} exited with {codes.get(spec.end_role)}; logs in {log_dir}")
+    if not request.record:                  # no bag: nothing to check or analyse
+        return result
+    from .alarms import alarms_in_bag
+    from .kpi import bag_kpis, kpis_from_bag
+
+    # an authority alarm during the run (a rogue on an input or /sfc/setpoint, forged or replayed
+    # samples refused, a second /clock) and every control step's messages in the bag
+    result.alarms = alarms_in_bag(out)
+    result.completeness = completeness.check_bag(out, scenario.max_steps, keyring)
+    if result.completeness.complete or request.allow_incomplete:
+        kpis = kpis_from_bag(out, scenario.d90_max_m, keyring, solver) if request.analyze \
+            else bag_kpis(out, keyring, solver)
+        if not kpis:
+            raise RuntimeError(f"{out}: no MPC diagnostics recorded, so no control KPIs")
+        result.completeness.mark(kpis)
+        kpis["wall_s"] = wall
+        result.kpis = kpis
+    result.verdict = judge(result.kpis, result.completeness, result.alarms, allow_holds=request.allow_holds,
+                           allow_incomplete=request.allow_incomplete)
+    return result
+
+
+def _drive(graph, spec, network, request: RunRequest, t0: float, log_dir: str) -> dict:
+    """Start the nodes in order, wait for the end node, stop the others: the exit codes."""
+    from . import completeness
+
+    for node in spec.nodes:      # start order; the plant (last) gates step 0 itself
+        if node.role == "bridge":
+            from sfc_foxglove.process import start_bridge
+
+            _, url = start_bridge(graph, **node.parameters)
+            print(f"live view: open Foxglove -> Open connection -> Foxglove WebSocket -> {url} "
+                  "(layout: sfc_foxglove/layouts/sfc_plant.json)", flush=True)
+        else:   # a signal during its start-up waits for it (hold_signals)
+            graph.start_spec(node, **(network.placement(node.role) if network is not None else {}))
+    end = graph.node(spec.end_role)
+    deadline = t0 + request.timeout_s
+    last_report = t0
+    while end.alive():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"closed loop did not finish in {request.timeout_s} s; logs in {log_dir}")
+        if network is not None:
+            network.tick(end)
+        for node in graph.nodes:
+            if node is not end and not node.alive():
+                if network is not None and network.remote(node):    # the other host's: the plant must notice
+                    continue
+                raise completeness.node_failure(node)     # the recorder's disk full: exit 2
+        if time.monotonic() - last_report > 10 and not request.quiet:
+            last_report = time.monotonic()
+            print(f"  ... {last_report - t0:.0f} s wall", flush=True)
+        time.sleep(0.2)
+    return graph.stop(last=spec.stop_last)   # the recorder gets what the others send to the end
+
+
+def _controller_lost(graph, spec, codes) -> str:
+    """The plant's line when it ended the run because its controller was lost, else ''."""
+    from sfc_plant.lockstep import EXIT_CONTROLLER_LOST
+
+    if spec.end_role != "plant" or codes.get("plant") != EXIT_CONTROLLER_LOST:
+        return ""
+    said = [ln.split("]: ", 1)[-1] for ln in graph.node("plant").output().splitlines() if CONTROLLER_LOST_MARK in ln]
+    return said[-1] if said else "its controller was lost"

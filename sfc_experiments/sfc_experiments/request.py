@@ -1,0 +1,82 @@
+"""The typed request and result of one experiment (:func:`sfc_experiments.run_experiment`)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Dict, Optional, Protocol, Union
+
+from sfc_contract.scenario import DEFAULT_SCENARIO, Scenario
+
+from .verdict import Verdict
+
+#: how a closed loop runs: the ROS node graph (processes on a private domain) or the nodes'
+#: ROS-free logic in this process (sfc_experiments.inprocess; no bag)
+RUNNERS = ("graph", "inprocess")
+
+
+class Network(Protocol):
+    """Where the graph's nodes run when not all on this host (``sfc run --two-hosts``:
+    sfc_cli.two_hosts): the API starts each node with ``placement(role)``, ignores the death of a
+    node for which ``remote(node)`` is true, calls ``tick(end_node)`` while the run goes on and
+    ``close()`` at its end."""
+
+    def placement(self, role: str) -> Dict[str, Any]: ...
+
+    def remote(self, node) -> bool: ...
+
+    def tick(self, end_node) -> None: ...
+
+    def close(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class RunRequest:
+    """One closed-loop experiment. ``None`` fields take the scenario's value (or the node's default)."""
+
+    scenario: Union[str, Scenario] = DEFAULT_SCENARIO   # name, YAML path or a Scenario
+    model: str = "cqr"                      # surrogate kind (sfc_mpc_node.surrogate.artifact.KINDS)
+    model_path: str = ""                    # artifact JSON ('' = the shipped one of ``model``)
+    out: str = ""                           # the bag directory to write ('' = bags/runs/<scenario>_<model>_<time>)
+    seed: Optional[int] = None              # plant seed
+    control_steps: Optional[int] = None
+    warmup_steps: Optional[int] = None
+    lockstep_timeout_s: Optional[float] = None   # wall s the plant waits per step
+    d90_max_m: Optional[float] = None
+    mpc_solver: Optional[str] = None        # the MPC node's ``solver`` parameter (None = its default)
+    runner: str = "graph"                   # RUNNERS
+    record: bool = True                     # graph: write a bag (and analyse it)
+    analyze: bool = True                    # graph: tables, figures and kpis.json in <bag>/analysis
+    open_loop: bool = False                 # open_loop_node instead of mpc_node
+    live: bool = False                      # also the Foxglove bridge
+    live_port: int = 8765
+    live_address: str = "127.0.0.1"
+    domain_id: int = 91                     # the graph's private ROS_DOMAIN_ID
+    timeout_s: float = 1800.0               # wall s budget of the whole run
+    quiet: bool = False                     # no progress lines
+    allow_holds: bool = False               # the verdict accepts held steps (lockstep misses)
+    allow_incomplete: bool = False          # KPIs from a bag missing steps (marked), not a rejection
+    network: Optional[Callable[[], Network]] = None   # opens the nodes' network (two hosts); None = this host
+    artifact: Any = None                    # inprocess: an already loaded SurrogateArtifact
+
+    def __post_init__(self):
+        if self.runner not in RUNNERS:
+            raise ValueError(f"RunRequest.runner {self.runner!r}: one of {RUNNERS}")
+
+
+@dataclass
+class RunResult:
+    """What one experiment gave. ``kpis`` is {} when the verdict left none to compute (the
+    controller lost, an incomplete bag without ``allow_incomplete``, no bag)."""
+
+    request: RunRequest
+    scenario: Scenario                      # the experiment as run (overrides, the MPC's deadline and solver)
+    verdict: Verdict
+    kpis: Dict[str, Any] = field(default_factory=dict)
+    bag: str = ""                           # '' without a bag
+    logs: str = ""                          # the nodes' log directory ('' in process)
+    wall_s: float = 0.0
+    exit_codes: Dict[str, int] = field(default_factory=dict)   # role -> node exit code
+    keyring: str = ""                       # the recorder's key ring (the bag's producers), '' for none
+    completeness: Any = None                # sfc_experiments.completeness.Completeness of the bag
+    alarms: Any = None                      # sfc_experiments.alarms.AlarmSummary of the bag
+    series: Any = None                      # inprocess: the sfc_experiments.inprocess.InProcessRun
+    requested_solver: str = ""              # the MPC's solver parameter as the node got it
