@@ -1,6 +1,12 @@
-"""The committed real closed-loop run (case study 1, CQR; made with `sfc run --model cqr --seed 1`)
-reads and analyses: 150 MPC steps after the 4 warm-up samples, the w_cryst step in the feed, every
-setpoint inside the operating window, and other tools (rosbags) read it too."""
+"""The committed real closed-loop run (case study 1, CQR) reads and analyses: 150 MPC steps after
+the 4 warm-up samples, the w_cryst step in the feed, every setpoint inside the operating window, and
+other tools (rosbags) read it too.
+
+Made with older models: `sfc run --model cqr --seed 1` at commit a19c2f5 (2026-12-14), with the CQR
+artifact and the plant of then, before the slug-length fix and the retrained models (41113b0);
+rewritten in sim time at fd6ed8d (bags/examples/case_study_1_cqr/README.md). So its KPIs (7/150
+steps violating) are that run's, not today's Table 2 (14/150 for CQR): the figures pinned below
+describe this bag, not the shipped models."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -36,9 +42,22 @@ def test_example_run_analyses_to_the_case_study(tmp_path):
     assert len(figures) == 5
 
 
-def test_example_run_kpis_are_the_committed_table2_numbers():
-    """The KPIs of the committed run, as computed before the KPIs moved to sfc_experiments.kpi (the old rule
-    and the estimator's valid flag agree on this run: steps 0..3 not valid, no failed solve)."""
+def test_example_run_says_what_made_it():
+    """The bag's metadata and its README name the command, the commit and the older model."""
+    from sfc_bags.reader import open_bag
+
+    custom = open_bag(EXAMPLE).metadata["custom_data"]
+    assert "sfc run --model cqr --seed 1" in custom["sfc_made_with_command"]
+    assert "a19c2f5" in custom["sfc_made_with_command"]
+    assert "a19c2f5" in custom["sfc_made_with_model"] and "0d66548d" in custom["sfc_made_with_model"]
+    readme = (EXAMPLE / "README.md").read_text(encoding="utf-8")
+    assert all(w in readme for w in ("a19c2f5", "0d66548d", "7 of 150", "not** what today's"))
+
+
+def test_example_run_kpis_are_the_bags_own_figures():
+    """The KPIs of the committed run (made with the older models, see the module docstring), as
+    computed before the KPIs moved to sfc_experiments.kpi (the old rule and the estimator's valid
+    flag agree on this run: steps 0..3 not valid, no failed solve)."""
     k = bag_kpis(EXAMPLE)
     assert (k["steps"], k["warmup_steps"], k["failed_solves"], k["fallbacks"]) == (150, 4, 0, 0)
     assert k["violation_share"] == pytest.approx(7 / 150, rel=1e-12)

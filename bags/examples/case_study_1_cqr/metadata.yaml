@@ -260,4 +260,7 @@ rosbag2_bagfile_information:
     sfc_mcap_chunk_compression: zstd
     sfc_mcap_chunk_size: '262144'
     sfc_finalized: 'true'
+    sfc_made_with_command: sfc run --model cqr --seed 1 (case_study_1), code at commit a19c2f5
+    sfc_made_with_model: 'sfc_mpc_node/models/cqr.json at a19c2f5 (sha256 0d66548d...): before the slug-length fix and the retrained models (41113b0)'
+    sfc_made_with_note: 'older models and plant: 7/150 steps violating, not README''s Table 2 (bags/examples/case_study_1_cqr/README.md)'
   ros_distro: jazzy
