@@ -192,14 +192,14 @@ def test_wire_reader_equals_rclpy_deserialization(ros_available):
         n_src, n_id = int(rng.integers(0, 33)), int(rng.integers(0, 65))
         m = _message(rng, "é" * (n_src // 2) if i % 5 == 0 else "s" * n_src, "c" * n_id)
         raw = serialize_message(m)
-        assert wire.parse_setpoint(raw) == wire.from_message(deserialize_message(raw, FlowSetpoint)), i
+        assert wire.parse_setpoint(raw, FlowSetpoint) == wire.from_message(deserialize_message(raw, FlowSetpoint)), i
     nan = _message(rng)
     nan.q_pm_m3s = math.nan
-    assert math.isnan(wire.parse_setpoint(serialize_message(nan)).q_pm_m3s)
+    assert math.isnan(wire.parse_setpoint(serialize_message(nan), FlowSetpoint).q_pm_m3s)
     # over a bound: refused from the length alone, the string never decoded
     for field, n in (("source", 33), ("source", 100_000), ("controller_id", 65)):
         m = _message(rng, **{field: "x" * n})
-        got = wire.parse_setpoint(serialize_message(m))
+        got = wire.parse_setpoint(serialize_message(m), FlowSetpoint)
         assert got == wire.Oversized(field, n + 1, m.step), (field, n)
         assert f"{field} of {n + 1} bytes on the wire" in wire.oversized_reason(got)
     # truncated bytes, another encapsulation
@@ -207,5 +207,5 @@ def test_wire_reader_equals_rclpy_deserialization(ros_available):
     raw = serialize_message(m)
     tag_end = raw.index(bytes(m.auth_tag.tobytes())) + 32      # the plant's signer fields follow it
     for cut in (3, 10, 30, tag_end - 1):
-        assert isinstance(wire.parse_setpoint(raw[:cut]), (wire.Oversized, str)), cut
-    assert wire.parse_setpoint(b"\x00\x07\x00\x00" + raw[4:]) is wire.NOT_PLAIN_CDR
+        assert isinstance(wire.parse_setpoint(raw[:cut], FlowSetpoint), (wire.Oversized, str)), cut
+    assert wire.parse_setpoint(b"\x00\x07\x00\x00" + raw[4:], FlowSetpoint) is wire.NOT_PLAIN_CDR

@@ -208,98 +208,96 @@ def test_tags_survive_the_wire_for_every_signed_message_type(ros_available, keys
                        back.signer_tag.tobytes()).category == la.BAD_TAG
 
 
+def _loop_types():
+    from sfc_interfaces.msg import (
+        FeedCondition,
+        FlowSetpoint,
+        ModeRequest,
+        MpcDiagnostics,
+        NarxState,
+        OutletMeasurement,
+    )
+
+    return {la.OUTLET: OutletMeasurement, la.FEED: FeedCondition, la.APPLIED: FlowSetpoint,
+            la.NARX_STATE: NarxState, la.MPC_DIAGNOSTICS: MpcDiagnostics, la.MODE_REQUEST: ModeRequest}
+
+
 @pytest.mark.ros
-def test_the_raw_reader_gives_the_fields_rclpy_gives_and_the_same_verdict(ros_available, keys):
-    """sfc_ros.loop_wire reads the signed fields from the CDR bytes: for every type it verifies, the
-    same values as the deserialized message and the same verdict (a changed byte fails the tag)."""
+def test_the_raw_reader_gives_the_verdict_of_rclpys_message(ros_available, keys):
+    """sfc_ros.loop_wire reads what the tag covers from the CDR bytes: for every loop message type the
+    same canonical bytes as the deserialized message and the same verdict (a changed byte fails)."""
     import math
 
     from rclpy.serialization import deserialize_message, serialize_message
 
-    from sfc_interfaces.msg import FeedCondition, FlowSetpoint, NarxState, OutletMeasurement
     from sfc_ros import loop_wire
 
-    plant = la.LoopSigner(keys[la.PLANT_ID], la.PLANT_ID)
-    est = la.LoopSigner(keys[la.ESTIMATOR_ID], la.ESTIMATOR_ID)
-    om = OutletMeasurement(step=7, t_pm_k=300.5, d90_m=math.nan, particle_count=4)
-    om.header.stamp.sec, om.header.stamp.nanosec = 350, 12
-    om.header.frame_id = "sfc_outlet"
-    fm = FeedCondition(step=7, w_cryst=0.01, c_in_kgkg=0.2, t_pm_in_k=323.0, t_tm_in_k=324.0)
-    am = FlowSetpoint(step=6, q_pm_m3s=1e-7, q_air_m3s=2e-7, q_tm_m3s=3e-7, source="fallback", held=True,
-                      controller_id="sfc_mpc_node", sequence=99, auth_tag=list(range(32)))
-    sm = NarxState(step=7, lag=3, output_names=["a", "bé", ""], input_names=["q"], y_history=[1.0, -2.5, 3e-9],
-                   u_history=[1e-7], w_cryst=0.01, valid=False, reason="warm-up: 1 of 4")
-    for kind, msg, signer in ((la.OUTLET, om, plant), (la.FEED, fm, plant), (la.APPLIED, am, plant),
-                              (la.NARX_STATE, sm, est)):
-        signer.sign_msg(kind, msg)
+    types = _loop_types()
+    assert set(types) == set(la.FIELDS)
+    signers = {k: la.LoopSigner(keys[la.PLANT_ID], la.PLANT_ID) for k in types}
+    msgs = {
+        la.OUTLET: types[la.OUTLET](step=7, t_pm_k=300.5, d90_m=math.nan, particle_count=4),
+        la.FEED: types[la.FEED](step=7, w_cryst=0.01, c_in_kgkg=0.2, t_pm_in_k=323.0, t_tm_in_k=324.0),
+        la.APPLIED: types[la.APPLIED](step=6, q_pm_m3s=1e-7, q_air_m3s=2e-7, q_tm_m3s=3e-7, source="fallback",
+                                      held=True, controller_id="sfc_mpc_node", sequence=99, auth_tag=list(range(32))),
+        la.NARX_STATE: types[la.NARX_STATE](step=7, lag=3, output_names=["a", "bé", ""], input_names=["q"],
+                                            y_history=[1.0, -2.5, 3e-9], u_history=[1e-7], w_cryst=0.01,
+                                            valid=False, reason="warm-up: 1 of 4"),
+        la.MPC_DIAGNOSTICS: types[la.MPC_DIAGNOSTICS](step=7, model_kind="cqr", success=True, status="Solve_Succeeded",
+                                                      solve_time_s=0.25, iterations=17, n_scenarios=3, horizon=2,
+                                                      predicted_d90_m=[4e-4] * 6, d90_max_m=6e-4, q_tm_m3s=1e-5),
+        la.MODE_REQUEST: types[la.MODE_REQUEST](step=0, mode="manual"),
+    }
+    for kind, msg in msgs.items():
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 350, 12
+        msg.header.frame_id = "sfc_outlet"
+        signers[kind].sign_msg(kind, msg)
         msg.signer_tag = list(msg.signer_tag)
         raw = serialize_message(msg)
-        f = loop_wire.parse(kind, raw)
         back = deserialize_message(raw, type(msg))
-        assert f is not None, kind
-        assert la.canonical_bytes(kind, f, f["step"], f["stamp_ns"], f["signer_id"], f["signer_sequence"]) == \
-            la.canonical_bytes(kind, back, back.step, la.msg_stamp_ns(back), back.signer_id,
-                               back.signer_sequence), kind
-        assert f["signer_tag"] == back.signer_tag.tobytes()
-        v = la.InputVerifier(dict(keys), {kind: signer.signer_id})
-        assert v.check(kind, f, f["signer_id"], f["signer_sequence"], f["signer_tag"], step=f["step"],
-                       stamp_ns=f["stamp_ns"]) is None
+        c = loop_wire.canonical(kind, raw, type(msg))
+        assert c is not None, kind
+        assert c.canonical == la.canonical_bytes(kind, back, back.step, la.msg_stamp_ns(back), back.signer_id,
+                                                 back.signer_sequence), kind
+        v = la.InputVerifier(dict(keys), {kind: la.PLANT_ID})
+        assert v.check(kind, None, c.signer_id, c.sequence, c.tag, canonical=c.canonical) is None
+        assert v.check(kind, back, back.signer_id, back.signer_sequence, back.signer_tag.tobytes()) is None
         bad = bytearray(raw)
         bad[5] ^= 0x01                            # the stamp (its seconds)
-        g = loop_wire.parse(kind, bytes(bad))
-        assert g is None or v.check(kind, g, g["signer_id"], g["signer_sequence"], g["signer_tag"],
-                                    step=g["step"], stamp_ns=g["stamp_ns"]) is not None
-    assert loop_wire.parse(la.OUTLET, b"\x00\x07\x00\x00" + bytes(60)) is None       # not plain CDR
-    assert loop_wire.parse(la.OUTLET, serialize_message(om)[:30]) is None            # truncated
+        g = loop_wire.canonical(kind, bytes(bad), type(msg))
+        assert g is None or v.check(kind, None, g.signer_id, g.sequence, g.tag, canonical=g.canonical) is not None
 
 
 @pytest.mark.ros
 def test_canonical_bytes_read_from_the_wire_equal_those_of_the_decoded_message(ros_available, keys):
     """sfc_ros.loop_wire.canonical (what a consumer hashes for a raw sample: strings kept as bytes,
     doubles swapped as a block) gives exactly loop_auth.canonical_bytes of the deserialized message
-    and its signer fields, for random messages of every verified type (strings of any length incl.
-    non-ASCII, NaN, empty arrays), and where its sequence and tag are; anything not plain CDR or
-    truncated gives None (deserialized instead)."""
-    import math
+    and its signer fields, for random messages of every loop message type, every field random from
+    the definitions (strings of any length incl. non-ASCII, NaN, empty arrays; a field added to a
+    message is drawn too), and where its sequence and tag are; anything not plain CDR or truncated
+    gives None (deserialized instead)."""
     import random
     import struct
 
     from rclpy.serialization import deserialize_message, serialize_message
+    from test_ros_cdr import random_message
 
-    from sfc_interfaces.msg import FeedCondition, FlowSetpoint, NarxState, OutletMeasurement
+    from sfc_interfaces.msg import NarxState, OutletMeasurement
     from sfc_ros import loop_wire
 
     rnd = random.Random(18)
-
-    def text():
-        return "".join(rnd.choice("abµé_") for _ in range(rnd.randint(0, 9)))
-
-    def doubles(k):
-        return [rnd.choice((rnd.uniform(-1e3, 1e3), math.nan, 0.0, -0.0, 1e-300)) for _ in range(k)]
-
     signer = la.LoopSigner(keys[la.PLANT_ID], la.PLANT_ID)
+    n_checked = 0
     for _ in range(120):
-        msgs = {
-            la.OUTLET: OutletMeasurement(step=rnd.randint(0, 2**32 - 1), t_pm_k=doubles(1)[0], d90_m=doubles(1)[0],
-                                         particle_count=rnd.randint(0, 2**32 - 1)),
-            la.FEED: FeedCondition(step=rnd.randint(0, 99), w_cryst=doubles(1)[0], t_tm_in_k=doubles(1)[0]),
-            la.APPLIED: FlowSetpoint(step=rnd.randint(0, 99), q_tm_m3s=doubles(1)[0], source=text(),
-                                     held=rnd.random() < 0.5, controller_id=text(),
-                                     sequence=rnd.randint(0, 2**63 - 1)),     # int64 in the canonical bytes
-            la.NARX_STATE: NarxState(step=rnd.randint(0, 99), lag=rnd.randint(0, 255),
-                                     output_names=[text() for _ in range(rnd.randint(0, 7))],
-                                     input_names=[text() for _ in range(rnd.randint(0, 4))],
-                                     y_history=doubles(rnd.randint(0, 30)), u_history=doubles(rnd.randint(0, 20)),
-                                     w_cryst=doubles(1)[0], valid=rnd.random() < 0.5, reason=text()),
-        }
-        for kind, msg in msgs.items():
-            msg.header.frame_id = text()
-            msg.header.stamp.sec, msg.header.stamp.nanosec = rnd.randint(0, 2**31 - 1), rnd.randint(0, 10**9 - 1)
+        for kind, cls in _loop_types().items():
+            msg = random_message(cls, rnd)
+            if kind == la.APPLIED:
+                msg.sequence = rnd.randint(0, 2**63 - 1)               # int64 in the canonical bytes
             signer.sign_msg(kind, msg)
             msg.signer_tag = list(msg.signer_tag)
             raw = serialize_message(msg)
-            back = deserialize_message(raw, type(msg))
-            c = loop_wire.canonical(kind, raw)
+            back = deserialize_message(raw, cls)
+            c = loop_wire.canonical(kind, raw, cls)
             assert c is not None, kind
             assert c.canonical == la.canonical_bytes(kind, back, back.step, la.msg_stamp_ns(back), back.signer_id,
                                                      back.signer_sequence), kind
@@ -310,23 +308,35 @@ def test_canonical_bytes_read_from_the_wire_equal_those_of_the_decoded_message(r
             assert raw[at + 8:at + 40] == back.signer_tag.tobytes()
             v = la.InputVerifier(dict(keys), {kind: la.PLANT_ID})
             assert v.check(kind, None, c.signer_id, c.sequence, c.tag, canonical=c.canonical) is None
+            n_checked += 1
+    assert n_checked == 120 * len(la.FIELDS)
+    # a signed integer outside int64 (an applied setpoint's command sequence): None, and rclpy's message
+    # is refused as BAD_TAG by the ordinary path
+    m = _loop_types()[la.APPLIED](sequence=2**64 - 1, signer_id=la.PLANT_ID, signer_sequence=5, signer_tag=[7] * 32)
+    assert loop_wire.canonical(la.APPLIED, serialize_message(m), type(m)) is None
+    v = la.InputVerifier(dict(keys), {la.APPLIED: la.PLANT_ID})
+    assert v.check(la.APPLIED, m, m.signer_id, m.signer_sequence, bytes(m.signer_tag)).category == la.BAD_TAG
     # states that carry the names of the one before (the reader reuses what it read of them), at every
     # alignment of the header before them, and names that differ from the last ones in one byte only
     names = (["t_pm_k", "d90_m"], ["q_pm_m3s"])
     for i in range(24):
         outs, ins = names if i % 5 else (["t_pm_k", "d90_n"], ["q_pm_m3s"])
-        msg = NarxState(step=i, lag=2, output_names=outs, input_names=ins, y_history=doubles(4),
-                        u_history=doubles(2), w_cryst=doubles(1)[0], valid=True)
+        msg = NarxState(step=i, lag=2, output_names=outs, input_names=ins, y_history=[0.5] * (i % 5),
+                        u_history=[1e-7, 2e-7], w_cryst=0.01, valid=True)
         msg.header.frame_id = "f" * (i % 9)
         signer.sign_msg(la.NARX_STATE, msg)
         msg.signer_tag = list(msg.signer_tag)
         raw = serialize_message(msg)
         back = deserialize_message(raw, NarxState)
-        c = loop_wire.canonical(la.NARX_STATE, raw)
+        c = loop_wire.canonical(la.NARX_STATE, raw, NarxState)
         assert c.canonical == la.canonical_bytes(la.NARX_STATE, back, back.step, la.msg_stamp_ns(back),
                                                  back.signer_id, back.signer_sequence), i
-        assert loop_wire.canonical(la.NARX_STATE, raw[:40]) is None                     # truncated in the names
+        assert loop_wire.canonical(la.NARX_STATE, raw[:40], NarxState) is None          # truncated in the names
     om = OutletMeasurement(step=1)
-    assert loop_wire.canonical(la.OUTLET, b"\x00\x07\x00\x00" + bytes(60)) is None      # not plain CDR
-    assert loop_wire.canonical(la.OUTLET, serialize_message(om)[:30]) is None           # truncated
-    assert loop_wire.canonical(la.MPC_DIAGNOSTICS, serialize_message(om)) is None       # no wire reader
+    assert loop_wire.canonical(la.OUTLET, b"\x00\x07\x00\x00" + bytes(60), OutletMeasurement) is None  # not CDR
+    assert loop_wire.canonical(la.OUTLET, serialize_message(om)[:30], OutletMeasurement) is None  # truncated
+    # the layout is the message type's: an outlet signed by the plant read as a NARX state never verifies
+    signer.sign_msg(la.OUTLET, om)
+    c = loop_wire.canonical(la.NARX_STATE, serialize_message(om), NarxState)
+    v = la.InputVerifier(dict(keys), {la.NARX_STATE: la.PLANT_ID})
+    assert c is None or v.check(la.NARX_STATE, None, c.signer_id, c.sequence, c.tag, canonical=c.canonical) is not None

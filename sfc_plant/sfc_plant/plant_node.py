@@ -261,7 +261,7 @@ class PlantNode(Node):
     def _one_setpoint(self, raw: bytes):
         # read straight from the wire: string lengths first (nothing oversized is decoded or copied),
         # then the loop checks the tag before anything else
-        w = wire.parse_setpoint(raw)
+        w = wire.parse_setpoint(raw, FlowSetpoint)
         if w is wire.NOT_PLAIN_CDR:
             w = wire.from_message(deserialize_message(raw, FlowSetpoint))
         elif isinstance(w, wire.Oversized):

@@ -192,7 +192,7 @@ class NodeAuth:
         """The message of a raw sample that verifies, else None (the refusal counted). The tag is
         checked over canonical bytes read from the CDR bytes (sfc_ros.loop_wire.canonical: no
         message object, no string decoded); only a verified sample is deserialized."""
-        c = loop_wire.canonical(kind, raw)
+        c = loop_wire.canonical(kind, raw, msg_type)
         if c is None:                       # not plain CDR: the ordinary way
             msg = deserialize_message(raw, msg_type)
             return None if self.refuse(kind, msg) else msg

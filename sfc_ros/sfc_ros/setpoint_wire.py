@@ -1,30 +1,29 @@
 """A FlowSetpoint read straight from its serialized (CDR) bytes, without building the message.
 
-The plant subscribes to /sfc/setpoint raw and reads each sample with :func:`parse_setpoint`: a
-few ``struct`` reads, string lengths checked before a string is decoded (a 100 kB ``source`` is
-never turned into a str), so a flood of other publishers' samples costs microseconds each. The
-layout is the one of sfc_interfaces/msg/FlowSetpoint (plain CDR, XCDR1, as Fast DDS writes ROS 2
-messages; alignment relative to the data after the 4-byte encapsulation header):
-
-    int32 sec, uint32 nanosec, string frame_id, uint32 step, float64 q_pm, q_air, q_tm,
-    string source, bool held, string controller_id, uint64 sequence, uint8[32] auth_tag
-
-A sample in another encoding (big-endian is read too; XCDR2 or anything unexpected is not) gives
+The plant subscribes to /sfc/setpoint raw and reads each sample with :func:`parse_setpoint`: the
+layout of sfc_interfaces/msg/FlowSetpoint as :mod:`sfc_ros.cdr` reads it from the message
+definition, with tighter bounds on its strings: a length over its bound (a 100 kB ``source``) is
+refused from the length alone, the string never decoded or copied, so a flood of other publishers'
+samples costs microseconds each. A sample in another encoding (XCDR2 or anything unexpected) gives
 :data:`NOT_PLAIN_CDR`, and the caller deserializes it the ordinary way. tests/test_authority.py
 checks the parser against rclpy's deserialization.
 """
 from __future__ import annotations
 
-import struct
+import operator
 from typing import NamedTuple, Union
 
-from sfc_contract.authority import MAX_ID_CHARS, MAX_SOURCE_CHARS, TAG_BYTES
+from sfc_contract.authority import MAX_ID_CHARS, MAX_SOURCE_CHARS
+
+from . import cdr
 
 #: returned for bytes that are not plain CDR (deserialize those with rclpy)
 NOT_PLAIN_CDR = "not plain CDR"
-_ENCAPSULATIONS = {b"\x00\x01": "<", b"\x00\x00": ">"}       # CDR_LE, CDR_BE
 #: longest frame_id read [bytes] (the contract's frame ids are a few characters)
 MAX_FRAME_ID_BYTES = 256
+#: the strings' bounds on the wire [bytes with the NUL]: UTF-8 has at most 4 bytes a character
+LIMITS = {"header.frame_id": MAX_FRAME_ID_BYTES + 1, "source": 4 * MAX_SOURCE_CHARS + 1,
+          "controller_id": 4 * MAX_ID_CHARS + 1}
 
 
 class WireSetpoint(NamedTuple):
@@ -46,65 +45,44 @@ class Oversized(NamedTuple):
     """A sample with a string over its bound (or that runs past the end): refuse it as it is."""
 
     field: str
-    length: int        # bytes the sample claims for it (-1: the sample ends before it)
+    length: int        # bytes the sample claims for it (-1: the sample ends inside it)
     step: int
 
 
-_STRUCTS = {e: (struct.Struct(e + "iII"), struct.Struct(e + "I"), struct.Struct(e + "ddd"), struct.Struct(e + "Q"))
-            for e in ("<", ">")}
-_BASE = 4        # CDR alignment is relative to the data after the encapsulation header
+_FIELDS = ("header.stamp.sec", "header.stamp.nanosec", "header.frame_id", "step", "q_pm_m3s", "q_air_m3s",
+           "q_tm_m3s", "source", "held", "controller_id", "sequence", "auth_tag")
 
 
-def _align(off: int, n: int) -> int:
-    return _BASE + ((off - _BASE + n - 1) & -n)
+_PLANS: dict = {}
 
 
-def parse_setpoint(raw: bytes) -> Union[WireSetpoint, Oversized, str]:
-    """The fields of a serialized FlowSetpoint, an :class:`Oversized`, or :data:`NOT_PLAIN_CDR`."""
-    end = _ENCAPSULATIONS.get(raw[:2])
-    if end is None:
-        return NOT_PLAIN_CDR
-    head, u32, ddd, u64 = _STRUCTS[end]
-    size = len(raw)
-    step = -1
+def _plan(msg_type):
+    lay = cdr.layout(msg_type, LIMITS, until="auth_tag")          # the plant's own signer fields follow
+    _PLANS[msg_type] = p = (lay, operator.itemgetter(*(lay.index[n] for n in _FIELDS)), lay.index["step"])
+    return p
+
+
+def parse_setpoint(raw: bytes, msg_type) -> Union[WireSetpoint, Oversized, str]:
+    """The fields of a serialized FlowSetpoint (``msg_type``: the sfc_interfaces class), an
+    :class:`Oversized`, or :data:`NOT_PLAIN_CDR`."""
+    lay, fields, i_step = _PLANS.get(msg_type) or _plan(msg_type)
     try:
-        sec, nanosec, n = head.unpack_from(raw, _BASE)
-        off = _BASE + 12
-        if n > MAX_FRAME_ID_BYTES + 1 or off + n > size:
-            return Oversized("header.frame_id", n, -1)
-        frame_id = raw[off:off + n - 1].decode("utf-8", "replace") if n else ""
-        off = _align(off + n, 4)
-        (step,) = u32.unpack_from(raw, off)
-        off = _align(off + 4, 8)
-        q_pm, q_air, q_tm = ddd.unpack_from(raw, off)
-        off += 24                                            # 8-aligned: the string length needs 4
-        (n,) = u32.unpack_from(raw, off)
-        off += 4
-        if n > 4 * MAX_SOURCE_CHARS + 1 or off + n > size:   # UTF-8: at most 4 bytes a character
-            return Oversized("source", n, step)
-        source = raw[off:off + n - 1].decode("utf-8", "replace") if n else ""
-        if len(source) > MAX_SOURCE_CHARS:
-            return Oversized("source", n, step)
-        off += n
-        held = raw[off] != 0
-        off = _align(off + 1, 4)
-        (n,) = u32.unpack_from(raw, off)
-        off += 4
-        if n > 4 * MAX_ID_CHARS + 1 or off + n > size:
-            return Oversized("controller_id", n, step)
-        controller_id = raw[off:off + n - 1].decode("utf-8", "replace") if n else ""
-        if len(controller_id) > MAX_ID_CHARS:
-            return Oversized("controller_id", n, step)
-        off = _align(off + n, 8)
-        (sequence,) = u64.unpack_from(raw, off)
-        off += 8
-        if off + TAG_BYTES > size:
-            return Oversized("auth_tag", -1, step)
-        tag = raw[off:off + TAG_BYTES]
-    except (struct.error, IndexError):
-        return Oversized("message", -1, step)
-    return WireSetpoint(sec, nanosec, frame_id, step, q_pm, q_air, q_tm, source, held, controller_id,
-                        sequence, bytes(tag))
+        got = lay.read(raw)
+    except cdr.Unreadable as exc:
+        step = exc.values[i_step] if len(exc.values) > i_step else -1
+        return Oversized(exc.field, exc.length, step)
+    if got is None:
+        return NOT_PLAIN_CDR
+    v = got[1]
+    sec, nanosec, frame_id, step, q_pm, q_air, q_tm, source, held, cid, sequence, tag = fields(v)
+    src = source.decode("utf-8", "replace")
+    if len(src) > MAX_SOURCE_CHARS:
+        return Oversized("source", len(source) + 1, step)
+    controller_id = cid.decode("utf-8", "replace")
+    if len(controller_id) > MAX_ID_CHARS:
+        return Oversized("controller_id", len(cid) + 1, step)
+    return WireSetpoint(sec, nanosec, frame_id.decode("utf-8", "replace"), step, q_pm, q_air, q_tm, src,
+                        bool(held), controller_id, sequence, tag)
 
 
 def from_message(msg) -> WireSetpoint:

@@ -264,7 +264,7 @@ def _run_input(node, a, report: dict) -> int:
     ours: set = set()          # sequences this rogue put on forged samples (it receives its own too)
 
     def keep(raw: bytes):
-        c = loop_wire.canonical(kind_name, raw)
+        c = loop_wire.canonical(kind_name, raw, msg_type)
         if c is None or c.sequence in ours or c.sequence in have:
             return
         seen["n"] += 1
@@ -310,7 +310,7 @@ def _run_input(node, a, report: dict) -> int:
             else:
                 m.y_history = [a.scale * v for v in m.y_history]
             raw = serialize_message(m)
-            c = loop_wire.canonical(kind_name, raw)
+            c = loop_wire.canonical(kind_name, raw, msg_type)
             template.update(of=genuine[-1], msg=m, raw=raw, at=c.sequence_at, fmt=c.byte_order + "Q")
         return template
 
