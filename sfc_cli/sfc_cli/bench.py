@@ -198,4 +198,6 @@ def main(argv: list[str] | None = None) -> int:
             write_results(results, merge_results(read_results(results), result_rows(
                 name, rows, commit=commit, load_avg=load.mean, source=source)))
             print(f"# {name}: {len(rows)} figures into {results}", flush=True)
+    if results is not None:
+        print(f"# README's tables of figures from {results}: python scripts/render_readme.py", flush=True)
     return 1 if failures else 0
