@@ -373,7 +373,7 @@ def test_seeds_are_distinct_per_size_dataset_and_model():
 
 
 def test_client_side_of_the_sweep_does_not_import_torch():
-    code = ("import sys; sys.path.insert(0, %r); import sfc_cli.case_study2, sfc_cli.cs2_worker; "
-            "print('torch' in sys.modules)" % os.path.join(ROOT, "sfc_cli"))
+    code = ("import sys; sys.path[:0] = [%r, %r]; import sfc_cli.case_study2, sfc_cli.cs2_worker; "
+            "print('torch' in sys.modules)" % (os.path.join(ROOT, "sfc_cli"), os.path.join(ROOT, "sfc_experiments")))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.stdout.strip() == "False", out.stdout + out.stderr

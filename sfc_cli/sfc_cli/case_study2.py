@@ -35,7 +35,6 @@ from sfc_cli.cs2_plan import (
     DEFAULT_SIZES,
     PAPER_DATASETS,
     PAPER_SIZES,
-    BadInput,
     _human,
     estimate_bytes,
     plan,
@@ -44,6 +43,8 @@ from sfc_cli.cs2_plan import (
 from sfc_cli.cs2_results import format_table, make_rows, plot, write_csv, write_text
 from sfc_cli.cs2_store import Store
 from sfc_cli.main import ROOT
+from sfc_experiments.errors import ConfigError
+from sfc_experiments.exits import Exit
 
 PROG = "sfc sweep --case-study 2"
 
@@ -95,38 +96,35 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return _main(args, t0)
-    except BadInput as exc:
+    except ConfigError as exc:
         print(f"{PROG}: {exc}", file=sys.stderr)
-        return 2
+        return int(Exit.CONFIG)
 
 
 def _main(args, t0: float) -> int:
     from sfc_cli.run import scenario_from_args
 
     if args.scheduler and "://" not in args.scheduler:
-        raise BadInput(f"--scheduler {args.scheduler!r}: expected tcp://HOST:PORT")
-    try:
-        scenario = scenario_from_args(args)
-    except ValueError as exc:
-        raise BadInput(str(exc)) from None
+        raise ConfigError(f"--scheduler {args.scheduler!r}: expected tcp://HOST:PORT")
+    scenario = scenario_from_args(args)          # ConfigError: the scenario or an override
     out_dir = os.path.abspath(args.out_dir)
     store_url = args.store or out_dir
     try:
         store = Store(store_url)
     except (ImportError, ValueError, OSError) as exc:
-        raise BadInput(f"--store {store_url}: {type(exc).__name__}: {exc}") from None
+        raise ConfigError(f"--store {store_url}: {type(exc).__name__}: {exc}") from None
     digests = code_digests()
     p = plan(args, scenario, digests, store_url)
     manifest = manifest_of(p, digests)
     check_manifest(out_dir, manifest, args.force)
     try:
         done = resolve(store, p)
-    except Exception as exc:            # an unreachable remote store
-        raise BadInput(f"--store {store_url}: cannot read it ({type(exc).__name__}: {exc})") from None
+    except (OSError, ValueError) as exc:   # an unreachable remote store (fsspec: OSError, ConnectionError, ...)
+        raise ConfigError(f"--store {store_url}: cannot read it ({type(exc).__name__}: {exc})") from None
     need = estimate_bytes(p, done)
     free = store.free_bytes()
     if free is not None and need > 0.9 * free:
-        raise BadInput(f"the grid needs about {_human(need)} in the store {store_url} but only {_human(free)} "
+        raise ConfigError(f"the grid needs about {_human(need)} in the store {store_url} but only {_human(free)} "
                        f"are free ({len(p['generate'])} datasets of up to {max(p['sizes'])} samples, "
                        f"{len(p['train'])} models, {len(p['run'])} runs): choose fewer or smaller sizes or "
                        "another --store")
@@ -155,7 +153,7 @@ def _main(args, t0: float) -> int:
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted; finished tasks are in the store, run the same command to resume",
               file=sys.stderr)
-        return 130
+        return int(Exit.INTERRUPTED)
     finally:
         if client is not None:
             client.close()
@@ -184,4 +182,4 @@ def _main(args, t0: float) -> int:
           f"closed loop(s) run, {n_cached + counts['cached_in_worker']} cached, {counts['failed']} failed; "
           f"{wall:.0f} s wall")
     print(f"results: {os.path.join(out_dir, 'results.csv')}, table.txt, figure.png, versions.txt")
-    return 1 if stats["rows_failed"] else 0
+    return int(Exit.FAILED if stats["rows_failed"] else Exit.OK)

@@ -8,7 +8,7 @@ import sys
 from typing import Dict
 
 from sfc_cli.cs2_code import content_key
-from sfc_cli.cs2_plan import BadInput
+from sfc_experiments.errors import ConfigError
 
 CONNECT_TIMEOUT_S = 5.0
 WORKER_WAIT_S = 15.0
@@ -23,7 +23,7 @@ def machine_cores() -> int:
 
 
 def connect(args):
-    """(client, cluster or None, description). BadInput when the scheduler cannot be reached."""
+    """(client, cluster or None, description). ConfigError when the scheduler cannot be reached."""
     import dask
     from distributed import Client, LocalCluster
 
@@ -32,12 +32,12 @@ def connect(args):
     if args.scheduler:
         addr = args.scheduler
         if "://" not in addr:
-            raise BadInput(f"--scheduler {addr!r}: expected tcp://HOST:PORT")
+            raise ConfigError(f"--scheduler {addr!r}: expected tcp://HOST:PORT")
         try:
             client = Client(addr, timeout=f"{CONNECT_TIMEOUT_S:g}s", set_as_default=False)
         except Exception as exc:       # OSError, TimeoutError, a garbled answer from a non-Dask port
             text = " ".join(str(exc).split())[:200] or type(exc).__name__
-            raise BadInput(f"cannot reach the Dask scheduler at {addr} within {CONNECT_TIMEOUT_S:g} s "
+            raise ConfigError(f"cannot reach the Dask scheduler at {addr} within {CONNECT_TIMEOUT_S:g} s "
                            f"({type(exc).__name__}: {text})") from None
         return client, None, f"scheduler {addr}"
     n = max(1, int(args.workers or machine_cores()))
@@ -57,7 +57,7 @@ def probe_workers(client, digests: Dict[str, str], graph: bool) -> Dict[str, dic
     try:
         client.wait_for_workers(1, timeout=WORKER_WAIT_S)
     except Exception:
-        raise BadInput(f"no Dask worker connected to the scheduler within {WORKER_WAIT_S:g} s "
+        raise ConfigError(f"no Dask worker connected to the scheduler within {WORKER_WAIT_S:g} s "
                        "(start some: dask worker tcp://HOST:PORT --nthreads 1)") from None
     client.register_plugin(cs2_worker.SfcPath(), name=cs2_worker.SfcPath.name)
     expected = {k: digests[k] for k in ("generate", "train", "run")}
@@ -71,7 +71,7 @@ def probe_workers(client, digests: Dict[str, str], graph: bool) -> Dict[str, dic
         elif not ans.get("ok"):
             problems.append(f"worker {addr} (host {ans.get('host')}): {ans.get('problem')}")
     if problems:
-        raise BadInput(problems[0] + (f" (and {len(problems) - 1} more worker(s))" if len(problems) > 1 else ""))
+        raise ConfigError(problems[0] + (f" (and {len(problems) - 1} more worker(s))" if len(problems) > 1 else ""))
     return answers
 
 

@@ -20,7 +20,8 @@ from typing import Any, Dict, Iterable, Iterator, List, Optional, Set, Tuple
 
 import numpy as np
 
-KINDS = ("nn", "cqr", "bll")
+from sfc_mpc_node.surrogate.artifact import KINDS  # noqa: F401 (the model kinds, one home; cs2 takes them from here)
+
 #: the options of ``sfc generate`` that shape a dataset (its defaults)
 GEN_OPTIONS = {"samples_per_traj": 500, "burn_in": 10}
 #: the ``sfc train`` options of the sweep (split seed of the trajectories; no steady-state extra)

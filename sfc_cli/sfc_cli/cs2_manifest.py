@@ -8,11 +8,11 @@ import subprocess
 import time
 from typing import Dict
 
-from sfc_cli.cs2_plan import BadInput
 from sfc_cli.cs2_results import write_text
 from sfc_cli.cs2_tasks import versions
 from sfc_cli.main import ROOT
 from sfc_contract.outputs import atomic_file
+from sfc_experiments.errors import ConfigError
 
 MANIFEST = "study.json"
 
@@ -55,14 +55,14 @@ def check_manifest(out_dir: str, new: dict, force: bool) -> None:
         if old.get("format") != "sfc-case-study-2":
             raise ValueError("not a case-study-2 manifest")
     except (OSError, ValueError) as exc:
-        raise BadInput(f"{path}: unreadable study manifest ({exc}); use another --out-dir or --force") from None
+        raise ConfigError(f"{path}: unreadable study manifest ({exc}); use another --out-dir or --force") from None
     diff = [k for k in ("sizes", "datasets", "models", "scenario", "train_options")
             if old.get("grid", {}).get(k) != new["grid"][k]]
     diff += [f"code of the {k} tasks" for k in ("generate", "train", "run")
              if old.get("code", {}).get(k) != new["code"][k]]
     if diff:
         g = old.get("grid", {})
-        raise BadInput(f"{out_dir} holds another study ({', '.join(diff)} differ: it has sizes {g.get('sizes')}, "
+        raise ConfigError(f"{out_dir} holds another study ({', '.join(diff)} differ: it has sizes {g.get('sizes')}, "
                        f"{g.get('datasets')} dataset(s), models {g.get('models')}, commit "
                        f"{str(old.get('git_commit'))[:10]}); use another --out-dir, or --force to make it this "
                        "study (finished tasks with unchanged inputs are reused)")

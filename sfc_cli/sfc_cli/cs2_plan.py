@@ -9,6 +9,7 @@ import numpy as np
 from sfc_cli.cs2_code import KINDS, TRAIN_OPTIONS, dataset_key, dataset_seed, model_key, model_seed, run_key
 from sfc_cli.cs2_store import Store
 from sfc_cli.cs2_tasks import scenario_document
+from sfc_experiments.errors import ConfigError
 
 #: the default grid: finishes here (2 cores, 2 workers) within 20 minutes (docs/case_study_2.md)
 DEFAULT_SIZES = (500, 1000, 3000, 10000)
@@ -31,18 +32,14 @@ BYTES_RUN = {"inprocess": 128 << 10, "graph": 4 << 20}
 BYTES_LOG = 16 << 10
 
 
-class BadInput(Exception):
-    """One line for the user, exit 2."""
-
-
 def _grid(args) -> tuple[list, int, list]:
     sizes = list(args.sizes) if args.sizes else list(PAPER_SIZES if args.grid == "paper" else DEFAULT_SIZES)
     datasets = args.datasets if args.datasets is not None else (
         PAPER_DATASETS if args.grid == "paper" else DEFAULT_DATASETS)
     if any(s < 1 for s in sizes):
-        raise BadInput(f"--sizes must be >= 1 NARX samples, got {sizes}")
+        raise ConfigError(f"--sizes must be >= 1 NARX samples, got {sizes}")
     if datasets < 1:
-        raise BadInput(f"--datasets must be >= 1, got {datasets}")
+        raise ConfigError(f"--datasets must be >= 1, got {datasets}")
     return sorted(dict.fromkeys(sizes)), int(datasets), list(dict.fromkeys(args.models))
 
 
@@ -59,7 +56,7 @@ def _injections(items: List[str], models: list) -> set:
                 continue
         except ValueError:
             pass
-        raise BadInput(f"--inject-failure {item!r}: expected generate:SIZE:REPLICA or "
+        raise ConfigError(f"--inject-failure {item!r}: expected generate:SIZE:REPLICA or "
                        "train|run:MODEL:SIZE:REPLICA")
     return out
 

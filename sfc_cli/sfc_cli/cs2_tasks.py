@@ -2,14 +2,19 @@
 
 Three kinds of task, each a pure function of its seeded inputs:
 
-* ``generate``: the dataset of (size, replica) -- ``sfc generate`` (sfc_training.cli.generate_main)
-  with the seed :func:`sfc_cli.cs2_code.dataset_seed` (one process: the task graph is the parallelism);
-* ``train``: one surrogate (nn, cqr, bll) on that dataset -- ``sfc train``
-  (sfc_training.cli.train_main) with the seed :func:`sfc_cli.cs2_code.model_seed`, in the worker process (a worker
-  may import torch; the sweep's client never does);
-* ``run``: case study 1 in closed loop with that surrogate -- in this process on the ROS-free cores
-  (:mod:`sfc_experiments.inprocess`), or with ``graph`` through the real ROS node graph
-  (sfc_cli.run.run_closed_loop on the worker's own ROS domain) -- and its control KPIs.
+* ``generate``: the dataset of (size, replica) -- what ``sfc generate`` does, called directly
+  (sfc_training.datagen.generate) with the seed :func:`sfc_cli.cs2_code.dataset_seed` (one
+  process: the task graph is the parallelism);
+* ``train``: one surrogate (nn, cqr, bll) on that dataset -- what ``sfc train`` does, called
+  directly (sfc_training.cli.train_artifact) with the seed :func:`sfc_cli.cs2_code.model_seed`, in
+  the worker process (a worker may import torch; the sweep's client never does);
+* ``run``: case study 1 in closed loop with that surrogate through the experiment API
+  (sfc_experiments.run_experiment) -- in this process on the ROS-free cores (runner "inprocess"),
+  or with ``graph`` through the real ROS node graph on the worker's own ROS domain -- and its
+  control KPIs and verdict (a run the verdict rejects is a failed task, named with its reason).
+
+No command line is built and parsed again, and no output is captured: each task's log
+(``logs/<task>_<key>.log``) records the call it made, its arguments and what it gave.
 
 Every task is cached by a content key (:mod:`sfc_cli.cs2_code`), the hash of what determines its
 result: sizes, seeds, the options that change the result, a digest of the source files it can
@@ -22,8 +27,6 @@ local scratch directory and puts its files into the store.
 """
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import math
 import os
@@ -74,24 +77,18 @@ def _inject(spec: dict) -> None:
         raise RuntimeError(f"injected failure ({spec['inject_failure']})")
 
 
-def _call_cli(main, argv: list, log_path: str, prog: str) -> None:
-    """Run an sfc CLI entry point (``main(argv) -> int``) here with its output in ``log_path``."""
-    buf = io.StringIO()
-    t0 = time.monotonic()
-    with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf):
-        try:
-            rc = main(argv)
-        except SystemExit as exc:          # argparse
-            rc = exc.code
-    text = f"$ {prog} " + " ".join(argv) + "\n" + buf.getvalue() + f"(exit {rc}, {time.monotonic() - t0:.1f} s)\n"
-    with open(log_path, "w", encoding="utf-8") as fh:
-        fh.write(text)
-    if rc not in (0, None):
-        tail = "\n".join(text.strip().splitlines()[-6:])
-        raise RuntimeError(f"exit {rc}: {tail}")
+def _write_log(path: str, call: str, arguments: dict, outcome: str, t0: float) -> None:
+    """A task's log: the function it called, with which arguments, what it gave and how long it took."""
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write(f"{call}(\n" + "".join(f"    {k}={v!r},\n" for k, v in arguments.items())
+                 + f")\n{outcome} ({time.monotonic() - t0:.1f} s)\n")
 
 
 def _failed(spec: dict, exc: BaseException) -> TaskFailed:
+    """The task's failure as one line naming it, its seeds and why (raised ``from`` the original,
+    which keeps its traceback); a TaskFailed (a rejected verdict) as it is."""
+    if isinstance(exc, TaskFailed):
+        return exc
     text = " ".join(str(exc).split()) or type(exc).__name__
     return TaskFailed(f"{_who(spec)}: {type(exc).__name__}: {text[:600]}")
 
@@ -107,20 +104,21 @@ def task_generate(spec: dict) -> dict:
         return dict(rec, executed=False)
     try:
         _inject(spec)
-        from sfc_training.cli import generate_main
+        from sfc_training.datagen import GenConfig, generate
 
         t0 = time.monotonic()
         with tempfile.TemporaryDirectory(prefix="sfc_cs2_") as scratch:
             out = os.path.join(scratch, f"{key}.npz")
             log = os.path.join(scratch, "generate.log")
+            cfg = GenConfig(n_samples=int(spec["size"]), samples_per_traj=GEN_OPTIONS["samples_per_traj"],
+                            burn_in=GEN_OPTIONS["burn_in"], seed=int(spec["seed"]), workers=1)
+            outcome = "raised"
             try:
-                _call_cli(generate_main, ["--out", out, "--samples", str(spec["size"]), "--seed", str(spec["seed"]),
-                                          "--samples-per-traj", str(GEN_OPTIONS["samples_per_traj"]),
-                                          "--burn-in", str(GEN_OPTIONS["burn_in"]), "--workers", "1",
-                                          "--no-progress"], log, "sfc generate")
+                ds = generate(cfg, out, progress=False)
+                outcome = f"wrote {out} ({ds.n_samples} samples)"
             finally:
-                if os.path.isfile(log):
-                    store.put(log, f"logs/generate_{key}.log")
+                _write_log(log, "sfc_training.datagen.generate", {"cfg": cfg, "out_path": out}, outcome, t0)
+                store.put(log, f"logs/generate_{key}.log")
             sha = file_sha256(out)
             with np.load(out) as z:
                 prov = json.loads(str(z["provenance_json"]))
@@ -134,7 +132,7 @@ def task_generate(spec: dict) -> dict:
         store.write_json(rel_rec, rec)
         return dict(rec, executed=True)
     except Exception as exc:
-        raise _failed(spec, exc) from None
+        raise _failed(spec, exc) from exc
 
 
 def task_train(spec: dict, dataset: dict) -> dict:
@@ -147,7 +145,9 @@ def task_train(spec: dict, dataset: dict) -> dict:
         return dict(rec, executed=False)
     try:
         _inject(spec)
-        from sfc_training.cli import train_main
+        from sfc_mpc_node.surrogate.artifact import save_artifact
+        from sfc_training.cli import load_splits, train_artifact
+        from sfc_training.models import TrainConfig
 
         t0 = time.monotonic()
         opts = spec["train_options"]
@@ -155,19 +155,25 @@ def task_train(spec: dict, dataset: dict) -> dict:
             data = store.local_copy(dataset["path"], scratch)
             out = os.path.join(scratch, f"{key}.json")
             log = os.path.join(scratch, "train.log")
-            argv = [spec["kind"], "--data", data, "--out", out, "--seed", str(spec["seed"]),
-                    "--split-seed", str(opts["split_seed"]), "--threads", str(opts["threads"])]
-            if not opts.get("steady_state", False):
-                argv.append("--no-steady-state")
+            cfg = TrainConfig(threads=min(2, max(1, int(opts["threads"]))))
             if opts.get("max_epochs"):
-                argv += ["--max-epochs", str(opts["max_epochs"])]
+                cfg.max_epochs = int(opts["max_epochs"])
             if opts.get("time_budget_s"):
-                argv += ["--time-budget", repr(float(opts["time_budget_s"]))]
+                cfg.time_budget_s = float(opts["time_budget_s"])
+            arguments = {"kind": spec["kind"], "data_path": data, "seed": int(spec["seed"]),
+                         "split_seed": int(opts["split_seed"]), "cfg": cfg,
+                         "steady_state": bool(opts.get("steady_state", False))}
+            outcome = "raised"
             try:
-                _call_cli(train_main, argv, log, "sfc train")
+                ds, splits = load_splits(data, arguments["split_seed"])
+                trained = train_artifact(arguments["kind"], ds, data, splits, seed=arguments["seed"],
+                                         split_seed=arguments["split_seed"], cfg=cfg,
+                                         steady_state=arguments["steady_state"])
+                save_artifact(trained, out)
+                outcome = f"wrote {out}: test metrics {trained.metrics.get('test')}"
             finally:
-                if os.path.isfile(log):
-                    store.put(log, f"logs/train_{key}.log")
+                _write_log(log, "sfc_training.cli.train_artifact", arguments, outcome, t0)
+                store.put(log, f"logs/train_{key}.log")
             sha = file_sha256(out)
             with open(out, encoding="utf-8") as fh:
                 art = json.load(fh)
@@ -185,7 +191,7 @@ def task_train(spec: dict, dataset: dict) -> dict:
         store.write_json(rel_rec, rec)
         return dict(rec, executed=True)
     except Exception as exc:
-        raise _failed(spec, exc) from None
+        raise _failed(spec, exc) from exc
 
 
 _GRAPH_DOMAIN: Optional[int] = None
@@ -213,30 +219,22 @@ def scenario_document(scenario) -> dict:
             "d90_max_m": float(scenario.d90_max_m), "mpc": dict(scenario.mpc)}
 
 
-def _run_graph(spec: dict, scenario, artifact: str, scratch: str) -> tuple[dict, str]:
-    """The closed loop through the ROS node graph on this worker's domain; (kpis, bag directory)."""
-    import argparse
+def _run(spec: dict, scenario, artifact: str, scratch: str):
+    """The closed loop of ``spec`` through the experiment API (in this process, or with runner
+    "graph" through the ROS node graph on this worker's domain, its bag in ``scratch``); TaskFailed
+    naming the verdict's reason when the verdict rejects the run."""
+    from sfc_experiments import RunRequest, run_experiment
 
-    import yaml
-
-    from sfc_cli.run import add_arguments, run_closed_loop
-    from sfc_experiments.kpi import bag_kpis
-
-    path = os.path.join(scratch, "scenario.yaml")
-    with open(path, "w", encoding="utf-8") as fh:
-        yaml.safe_dump(scenario_document(scenario), fh, sort_keys=False)
-    parser = argparse.ArgumentParser()
-    add_arguments(parser)
-    args = parser.parse_args(["--scenario", path, "--model", spec["kind"], "--model-path", artifact,
-                              "--domain-id", str(_graph_domain()), "--quiet",
-                              "--timeout", repr(float(spec.get("run_timeout_s", 1800.0)))])
-    args.out = os.path.join(scratch, "bag")
-    res = run_closed_loop(args)
-    kpis = bag_kpis(res["bag"], res["keyring"])
-    if not kpis:
-        raise RuntimeError(f"{res['bag']}: no MPC diagnostics recorded")
-    kpis["graph_wall_s"] = res["wall_s"]
-    return kpis, res["bag"]
+    graph = spec["runner"] == "graph"
+    request = RunRequest(scenario=scenario, model=spec["kind"], model_path=artifact,
+                         runner="graph" if graph else "inprocess", analyze=False, quiet=True,
+                         out=os.path.join(scratch, "bag") if graph else "",
+                         domain_id=_graph_domain() if graph else 0,
+                         timeout_s=float(spec.get("run_timeout_s", 1800.0)))
+    result = run_experiment(request)
+    if not result.verdict.accepted:
+        raise TaskFailed(f"{_who(spec)}: {result.verdict.label()} (exit {int(result.verdict.exit_code)})")
+    return result
 
 
 def task_run(spec: dict, model: dict) -> dict:
@@ -255,15 +253,14 @@ def task_run(spec: dict, model: dict) -> dict:
         scenario = scenario_from_dict(spec["scenario"], source="case study 2")
         with tempfile.TemporaryDirectory(prefix="sfc_cs2_") as scratch:
             artifact = store.local_copy(model["path"], scratch)
+            result = _run(spec, scenario, artifact, scratch)
+            kpis = dict(result.kpis)
             if spec["runner"] == "graph":
-                kpis, bag = _run_graph(spec, scenario, artifact, scratch)
-                store.put(bag, f"runs/{key}/bag")
+                kpis["graph_wall_s"] = result.wall_s
+                store.put(result.bag, f"runs/{key}/bag")
                 extra = {"bag": f"runs/{key}/bag"}
             else:
-                from sfc_experiments.inprocess import run_inprocess
-
-                run = run_inprocess(scenario, spec["kind"], artifact)
-                kpis = run.kpis()
+                run = result.series
                 series = os.path.join(scratch, "series.npz")
                 np.savez_compressed(series, **run.arrays())
                 store.put(series, f"runs/{key}/series.npz")
@@ -279,7 +276,7 @@ def task_run(spec: dict, model: dict) -> dict:
         store.write_json(rel_rec, rec)
         return dict(rec, executed=True)
     except Exception as exc:
-        raise _failed(spec, exc) from None
+        raise _failed(spec, exc) from exc
 
 
 TASKS = {"generate": task_generate, "train": task_train, "run": task_run}

@@ -83,8 +83,10 @@ def main(argv: list[str] | None = None) -> int:
     if name not in SUBCOMMANDS:
         parser.print_usage(sys.stderr)
         print(f"sfc: unknown command '{name}' (choose from {', '.join(SUBCOMMANDS)})", file=sys.stderr)
-        return 2
+        return 2                            # sfc_experiments.exits.Exit.CONFIG (not importable yet)
     ensure_source_path()
+    from sfc_experiments.exits import Exit
+
     # SIGTERM stops a command like Ctrl-C (KeyboardInterrupt): its temporary outputs are removed
     if signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
         signal.signal(signal.SIGTERM, signal.default_int_handler)
@@ -93,12 +95,12 @@ def main(argv: list[str] | None = None) -> int:
         func = resolve(target)
     except (ImportError, AttributeError) as exc:
         print(f"sfc {name}: not available in this build ({exc})", file=sys.stderr)
-        return 2
+        return int(Exit.CONFIG)
     try:
         code = func(rest)
     except KeyboardInterrupt:
         print(f"sfc {name}: interrupted", file=sys.stderr)
-        return 130
+        return int(Exit.INTERRUPTED)
     return int(code or 0)
 
 

@@ -87,12 +87,10 @@ def train_main(argv: Optional[List[str]] = None) -> int:
     a = ap.parse_args(argv)
     try:
         check_new_file(a.out, a.force)                 # before the training, not after it
-        ds = load_dataset(a.data)
-        splits = make_splits(ds, DEFAULT_FRACTIONS, a.split_seed)
+        ds, splits = load_splits(a.data, a.split_seed)
     except (ValueError, OSError) as e:
         return _err("sfc train", str(e))
-    from .evaluate import one_step_metrics
-    from .models import TrainConfig, train
+    from .models import TrainConfig
     cfg = TrainConfig(verbose=a.verbose, threads=min(2, max(1, a.threads)))
     if a.max_epochs:
         cfg.max_epochs = a.max_epochs
@@ -100,20 +98,9 @@ def train_main(argv: Optional[List[str]] = None) -> int:
         cfg.time_budget_s = a.time_budget
     print(f"training {a.kind} on {len(splits['train'])} samples (val {len(splits['val'])}, "
           f"cal {len(splits['cal'])}, test {len(splits['test'])}), seed {a.seed}", flush=True)
-    t0 = time.perf_counter()
-    art = train(a.kind, splits, seed=a.seed, cfg=cfg)
-    wall = time.perf_counter() - t0
-    art.training["wall_s"] = wall
-    art.metrics = {"test": one_step_metrics(art, splits["test"]),
-                   "val": one_step_metrics(art, splits["val"])}
-    if art.kind != "nn" and not a.no_steady_state:
-        from .evaluate import steady_state_widths
-        sw = steady_state_widths({art.kind: art})
-        art.metrics["steady_state_d90_width"] = {
-            "q_ml_min": [20.0, 20.0, 600.0],
-            "by_w_cryst": {str(w): {"width_m": r[art.kind], "simulator_d90_std_m":
-                                    r["d90_std_sim_m"]} for w, r in sw.items()}}
-    art.provenance = dataset_provenance(ds, a.data, a.split_seed, splits)
+    art = train_artifact(a.kind, ds, a.data, splits, seed=a.seed, split_seed=a.split_seed, cfg=cfg,
+                         steady_state=not a.no_steady_state)
+    wall = art.training["wall_s"]
     try:
         check_new_file(a.out, a.force)                 # still free after the training
         save_artifact(art, a.out)
@@ -126,6 +113,37 @@ def train_main(argv: Optional[List[str]] = None) -> int:
         line += f", coverage {m['coverage_pct_mean']:.2f} %"
     print(line + f" ({wall:.1f} s)")
     return 0
+
+
+def load_splits(data_path: str, split_seed: int):
+    """(dataset, its train / val / cal / test splits) of an ``sfc generate`` file; ValueError /
+    OSError name the file."""
+    ds = load_dataset(data_path)
+    return ds, make_splits(ds, DEFAULT_FRACTIONS, split_seed)
+
+
+def train_artifact(kind: str, ds, data_path: str, splits, seed: int, split_seed: int, cfg=None,
+                   steady_state: bool = True):
+    """One surrogate ``kind`` trained on ``splits`` of ``ds`` (read from ``data_path``) with
+    ``seed``: the artifact with its training wall time, test / validation metrics, the d90 interval
+    widths at steady state (``steady_state``, not for nn) and the dataset's provenance -- what
+    ``sfc train`` writes, for callers that train without the command line (case study 2's tasks)."""
+    from .evaluate import one_step_metrics
+    from .models import train
+    t0 = time.perf_counter()
+    art = train(kind, splits, seed=seed, cfg=cfg)
+    art.training["wall_s"] = time.perf_counter() - t0
+    art.metrics = {"test": one_step_metrics(art, splits["test"]),
+                   "val": one_step_metrics(art, splits["val"])}
+    if art.kind != "nn" and steady_state:
+        from .evaluate import steady_state_widths
+        sw = steady_state_widths({art.kind: art})
+        art.metrics["steady_state_d90_width"] = {
+            "q_ml_min": [20.0, 20.0, 600.0],
+            "by_w_cryst": {str(w): {"width_m": r[art.kind], "simulator_d90_std_m":
+                                    r["d90_std_sim_m"]} for w, r in sw.items()}}
+    art.provenance = dataset_provenance(ds, data_path, split_seed, splits)
+    return art
 
 
 def dataset_provenance(ds, path, split_seed, splits) -> Dict:
