@@ -34,6 +34,58 @@ def start_graph(graph, tmp_path, steps=40, hold=True):
     return tmp_path / "bag"
 
 
+def _proc(pid: int, what: str) -> str:
+    try:
+        with open(f"/proc/{pid}/{what}") as fh:
+            return fh.read()
+    except OSError:          # the process is gone
+        return ""
+
+
+def catches(pid: int, sig: int) -> bool:
+    """Whether the process has a handler for ``sig`` (its SigCgt mask in /proc)."""
+    for line in _proc(pid, "status").splitlines():
+        if line.startswith("SigCgt:"):
+            return bool(int(line.split()[1], 16) & (1 << (sig - 1)))
+    return False
+
+
+def loaded(pid: int, library: str) -> bool:
+    return library in _proc(pid, "maps")
+
+
+RCLPY_EXTENSION = "_rclpy_pybind11"       # loaded by the node module's first rclpy import
+RMW_LIBRARY = "librmw_fastrtps"           # loaded by rclpy.init (run_node)
+
+
+def wait_in_imports(node, timeout_s: float = 120.0) -> None:
+    """Until ``node``'s process is in its module's imports with sfc_ros.startup.guard_imports' handlers
+    in place: SIGTERM caught (Python itself catches only SIGINT) while rclpy's extension is not loaded
+    yet -- run_node needs rclpy, so nothing but the guard can have installed the handler. Fails when
+    the process got past its imports without catching SIGTERM (no guard during the imports)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        assert node.alive(), f"{node.name} exited during its start-up:\n{node.tail()}"
+        if catches(node.pid, signal.SIGTERM):
+            assert not loaded(node.pid, RCLPY_EXTENSION), \
+                f"{node.name} imported rclpy before its stop signals were caught: no guard during its imports"
+            return
+        time.sleep(0.0005)
+    raise AssertionError(f"{node.name}: not in its imports within {timeout_s} s")
+
+
+def wait_constructing(graph, timeout_s: float = 120.0) -> None:
+    """Until every node has started rclpy (its rmw library loaded: run_node builds the node) while the
+    MPC has not said "mpc ready" (it is building its NLP)."""
+    end = time.monotonic() + timeout_s
+    mpc = next(n for n in graph.nodes if n.name == "mpc")
+    while not all(loaded(n.pid, RMW_LIBRARY) for n in graph.nodes):
+        assert time.monotonic() < end, "the nodes did not start rclpy"
+        assert all(n.alive() for n in graph.nodes), "a node exited during its start-up"
+        time.sleep(0.002)
+    assert "mpc ready" not in mpc.output(), "the MPC had built its NLP before every node was constructing"
+
+
 def signal_all(graph, pattern):
     t0 = time.monotonic()
     for sig, at in PATTERNS[pattern]:
@@ -71,10 +123,10 @@ def check_clean(graph, bag, codes):
 def test_launch_style_signals_at_every_moment(tmp_path, ros_domain, moment, pattern):
     with Graph(ros_domain, str(tmp_path / "logs")) as graph:
         bag = start_graph(graph, tmp_path)
-        if moment == "imports":
-            time.sleep(0.03)                 # Python start-up, the entry point, the heavy imports
+        if moment == "imports":              # the last node started is in its heavy imports
+            wait_in_imports(graph.nodes[-1])
         elif moment == "construction":       # the MPC builds its NLP, the plant its steady state
-            time.sleep(1.2)
+            wait_constructing(graph)
         else:                                # the loop runs (solves, chunks being written)
             end = time.monotonic() + 120
             while metadata_counts(bag).get("/sfc/plant/outlet", 0) < 8 and time.monotonic() < end:
@@ -155,3 +207,61 @@ def test_sigint_at_any_start_up_delay(tmp_path, ros_domain, delay_s):
         signal_all(graph, "double_sigint")
         codes = wait_all(graph)
     check_clean(graph, bag, codes)
+
+
+#: node executables (package, executable) and the stop signal sent during their imports
+NODE_EXECUTABLES = [("sfc_plant", "plant_node", signal.SIGTERM), ("sfc_estimator", "estimator_node", signal.SIGINT),
+                    ("sfc_mpc_node", "mpc_node", signal.SIGTERM), ("sfc_mpc_node", "open_loop_node", signal.SIGINT),
+                    ("sfc_bags", "recorder_node", signal.SIGTERM), ("sfc_testing", "responder", signal.SIGINT)]
+
+
+@pytest.mark.parametrize("package,executable,sig", NODE_EXECUTABLES,
+                         ids=[f"{e}-{signal.Signals(s).name}" for _, e, s in NODE_EXECUTABLES])
+def test_a_stop_signal_during_a_node_executables_imports_exits_0(tmp_path, ros_domain, package, executable, sig):
+    """Started as ros2 launch starts it (no signal held back), a node whose executable is in its heavy
+    imports (the guard's handler in place, rclpy not loaded yet) exits 0 on SIGINT or SIGTERM, with
+    no traceback and before it builds anything."""
+    with Graph(ros_domain, str(tmp_path / "logs")) as graph:
+        node = graph.start(executable, package, executable, hold_signals=False)
+        wait_in_imports(node)
+        node.send_signal(sig)
+        rc = node.wait(timeout=60)            # a budget against a hang
+    assert rc == 0 and "Traceback" not in node.output(), (rc, node.output()[-2000:])
+    assert "[INFO]" not in node.output() and "[WARN]" not in node.output(), node.output()[-2000:]
+
+
+def test_importing_a_node_module_changes_no_signal_handler_nor_the_mask(tmp_path):
+    """guard_imports installs its handlers only in a node's executable: a process importing the node
+    modules (a test, the in-process runner) keeps its SIGINT / SIGTERM handlers and its signal mask,
+    also with the signals blocked; a pip-style console script (``from <module> import main``) is guarded."""
+    import os
+    import sys
+
+    from sfc_ros.launcher import default_stop_signals
+
+    modules = ["sfc_plant.plant_node", "sfc_estimator.estimator_node", "sfc_mpc_node.mpc_node",
+               "sfc_mpc_node.open_loop_node", "sfc_bags.recorder_node", "sfc_bags.replay_node",
+               "sfc_foxglove.bridge_node", "sfc_testing.responder"]
+    probe = ("import signal, sys\n"
+             "before = [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)], "
+             "signal.pthread_sigmask(signal.SIG_BLOCK, [])\n"
+             f"for m in {modules!r}:\n    __import__(m)\n"
+             "after = [signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)], "
+             "signal.pthread_sigmask(signal.SIG_BLOCK, [])\n"
+             "print(before == after, sorted(int(s) for s in after[1]))\n")
+
+    def hold():
+        default_stop_signals()
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+
+    for preexec, mask in ((default_stop_signals, "[]"), (hold, "[2, 15]")):
+        out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300,
+                             preexec_fn=preexec, env=os.environ)
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert out.stdout.strip() == f"True {mask}", out.stdout
+    script = tmp_path / "responder_script"
+    script.write_text("import signal\nfrom sfc_testing.responder import main\n"
+                      "print(signal.getsignal(signal.SIGTERM).__name__)\n")
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300,
+                         preexec_fn=default_stop_signals)
+    assert out.stdout.strip() == "_interrupt_once", (out.stdout, out.stderr[-2000:])
