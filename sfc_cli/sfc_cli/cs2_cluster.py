@@ -35,7 +35,7 @@ def connect(args):
             raise ConfigError(f"--scheduler {addr!r}: expected tcp://HOST:PORT")
         try:
             client = Client(addr, timeout=f"{CONNECT_TIMEOUT_S:g}s", set_as_default=False)
-        except Exception as exc:       # OSError, TimeoutError, a garbled answer from a non-Dask port
+        except (OSError, TimeoutError, ValueError) as exc:   # unreachable, no answer in time, a garbled one
             text = " ".join(str(exc).split())[:200] or type(exc).__name__
             raise ConfigError(f"cannot reach the Dask scheduler at {addr} within {CONNECT_TIMEOUT_S:g} s "
                            f"({type(exc).__name__}: {text})") from None
@@ -56,7 +56,7 @@ def probe_workers(client, digests: Dict[str, str], graph: bool) -> Dict[str, dic
     cloudpickle.register_pickle_by_value(cs2_worker)
     try:
         client.wait_for_workers(1, timeout=WORKER_WAIT_S)
-    except Exception:
+    except TimeoutError:
         raise ConfigError(f"no Dask worker connected to the scheduler within {WORKER_WAIT_S:g} s "
                        "(start some: dask worker tcp://HOST:PORT --nthreads 1)") from None
     client.register_plugin(cs2_worker.SfcPath(), name=cs2_worker.SfcPath.name)
