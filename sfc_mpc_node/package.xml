@@ -15,6 +15,8 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-casadi</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
+  <exec_depend>python3-threadpoolctl</exec_depend>
   <!-- the benchmark's reference implementation (sfc_mpc_node.mpc.dompc_ref) -->
   <exec_depend>python3-do-mpc</exec_depend>
 

@@ -47,8 +47,8 @@ def test_messages_carry_units_in_their_field_names(ros_available):
 
     unitless_ok = {"header", "step", "lag", "source", "valid", "reason", "particle_count", "w_cryst",
                    "output_names", "input_names", "y_history", "u_history", "counts", "model_kind",
-                   "success", "fallback", "status", "fallback_reason", "iterations", "cost", "stage_cost",
-                   "n_scenarios", "horizon", "held", "controller_id", "sequence", "auth_tag",
+                   "success", "fallback", "status", "solver_used", "fallback_reason", "iterations", "cost",
+                   "stage_cost", "n_scenarios", "horizon", "held", "controller_id", "sequence", "auth_tag",
                    "signer_id", "signer_sequence", "signer_tag", "mode"}
     suffixes = ("_k", "_m", "_m3s", "_kgkg", "_s")
     for type_name in MESSAGE_TYPES:

@@ -53,7 +53,9 @@ sfc_mpc_node:
     safe_q_tm_m3s: 1.0e-05                  # 600 mL/min
     safe_q_air_m3s: 3.3333333333333335e-07  # 20 mL/min
     # --- solver (defaults: the fastest robust configuration measured by sfc_mpc_node.mpc.bench)
-    solver: ipopt                           # ipopt | sqpmethod (qrqp QP solver) | fatrop (needs shooting: chain)
+    solver: sqp                             # sqp (condensed SQP, Ipopt its fallback) | ipopt | sqpmethod | fatrop (needs shooting: chain)
+    sqp_max_iter: 30                        # condensed SQP: iterations per solve before the Ipopt fallback
+    sqp_tol: 1.0e-5                         # condensed SQP: converged when no scaled flow moves more in a step
     shooting: multiple                      # multiple | lifted | single | chain (the tree as one stage-wise chain)
     hessian: exact                          # exact | limited-memory
     structured_derivatives: true            # exact Jacobian / Hessian assembled from the network structure
@@ -66,4 +68,4 @@ sfc_mpc_node:
     mu_strategy: adaptive                   # ipopt barrier update: adaptive | monotone
     warm_start: true                        # start from the shifted previous solution
     warm_start_duals: true                  # also warm-start the multipliers
-    deadline_s: 5.0                         # wall-clock limit per solve [s]; a later answer is a fallback
+    deadline_s: 5.0                         # wall-clock limit per solve [s]; a later answer is a fallback; 0: none

@@ -76,7 +76,7 @@ FIELDS: Dict[str, Tuple[Tuple[str, ...], Tuple[str, ...], Tuple[str, ...], Tuple
     MPC_DIAGNOSTICS: (("solve_time_s", "cost", "stage_cost", "d90_max_m", "backoff_m", "q_pm_m3s", "q_air_m3s",
                        "q_tm_m3s"), ("predicted_d90_m",),
                       ("success", "fallback", "iterations", "n_scenarios", "horizon"),
-                      ("model_kind", "status", "fallback_reason"), ()),
+                      ("model_kind", "status", "solver_used", "fallback_reason"), ()),
     MODE_REQUEST: ((), (), (), ("mode",), ()),
 }
 #: how the MPC's diagnostics begin the fallback reason of a step answered without an authenticated state

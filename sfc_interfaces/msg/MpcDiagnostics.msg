@@ -7,6 +7,7 @@ string model_kind           # nn, cqr or bll
 bool success                # the solver converged and the plan was applied
 bool fallback               # the published setpoint is a fallback (see fallback_reason)
 string status               # solver return status (e.g. Solve_Succeeded)
+string solver_used          # which solver answered: sqp (the condensed SQP), ipopt (also as its fallback); '' = none ran
 string fallback_reason      # why a fallback was published (empty otherwise)
 float64 solve_time_s        # wall-clock time of the solve [s]
 uint32 iterations           # solver iterations

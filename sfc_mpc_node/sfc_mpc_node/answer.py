@@ -18,7 +18,7 @@ from sfc_contract import narx
 from sfc_contract.narx import DECISION_NAMES, WIRE_FLOW_NAMES
 from sfc_contract.units import m3s_to_ml_min
 
-from .mpc import MpcConfig, MpcController, MultiStageMpc
+from .mpc import MpcConfig, MpcController, build_mpc
 from .node_config import MpcNodeConfig, check_artifact
 
 SOURCE_MPC = "mpc"
@@ -53,7 +53,7 @@ def narx_state(*, step: int, y_history, u_history, w_cryst: float, output_names:
 class StateAnswerer:
     """The controller of one node with its state handling."""
 
-    def __init__(self, mpc: MultiStageMpc, cfg: MpcConfig, node_cfg: MpcNodeConfig):
+    def __init__(self, mpc, cfg: MpcConfig, node_cfg: MpcNodeConfig):
         self.mpc = mpc
         self.cfg = cfg
         self.node_cfg = node_cfg
@@ -73,7 +73,7 @@ class StateAnswerer:
         path = node_cfg.artifact_path()
         art = artifact if artifact is not None else load_artifact(path)
         check_artifact(art, node_cfg.model_kind, node_cfg.sample_time_s, path)
-        return cls(MultiStageMpc.from_artifact(art, cfg), cfg, node_cfg)
+        return cls(build_mpc(art, cfg), cfg, node_cfg)
 
     # ------------------------------------------------------------------------------ inputs
     def on_feed(self, w_cryst: float) -> None:
@@ -138,7 +138,7 @@ class StateAnswerer:
         d90 = dec.predicted_d90_m
         diagnostics = {
             "step": int(step), "model_kind": self.kind, "success": bool(dec.success),
-            "fallback": bool(dec.fallback), "status": str(dec.status),
+            "fallback": bool(dec.fallback), "status": str(dec.status), "solver_used": str(dec.solver_used),
             "fallback_reason": str(dec.fallback_reason), "solve_time_s": float(dec.solve_time_s),
             "iterations": max(0, int(dec.iterations)), "cost": float(dec.cost),
             "stage_cost": float(dec.stage_cost), "n_scenarios": int(self.mpc.n_branches),

@@ -47,7 +47,7 @@ try:
     from sfc_interfaces.msg import FeedCondition, FlowSetpoint, MpcDiagnostics, NarxState
     from sfc_mpc_node.answer import narx_state
     from sfc_mpc_node.inputs import controller_inputs
-    from sfc_mpc_node.mpc import MpcConfig, MultiStageMpc
+    from sfc_mpc_node.mpc import MpcConfig, build_mpc
     from sfc_mpc_node.mpc.open_loop import OpenLoopController
     from sfc_mpc_node.mpc_node import _sim_time_given
     from sfc_mpc_node.node_config import check_artifact
@@ -92,7 +92,7 @@ class OpenLoopNode(Node):
         self.w_source = self.node_cfg.w_cryst_source
         self.signer = setpoint_signer(self, self.node_cfg.authority_key_file)   # docs/authority.md
         t0 = time.perf_counter()
-        self.mpc = MultiStageMpc.from_artifact(art, self.cfg)
+        self.mpc = build_mpc(art, self.cfg)
         self.ctrl = OpenLoopController(self.mpc)
         self.feed_w = None
         self.pub_sp = self.create_publisher(FlowSetpoint, topics.SETPOINT, QOS_LATCHED)

@@ -34,7 +34,11 @@ from sfc_contract.config import check_value, param, param_specs
 from sfc_contract.narx import DECISION_NAMES, OUTPUT_NAMES
 from sfc_contract.window import D90_MAX_M, FLOW_WINDOW_M3S, NOMINAL_FLOWS_M3S
 
-SOLVERS = ("ipopt", "sqpmethod", "fatrop")
+#: sqp: the condensed SQP written for this problem (sfc_mpc_node.mpc.sqp, Ipopt as its fallback);
+#: ipopt / sqpmethod / fatrop: CasADi's solvers on the full NLP (sfc_mpc_node.mpc.problem)
+SOLVERS = ("sqp", "ipopt", "sqpmethod", "fatrop")
+#: the solvers of CasADi's nlpsol (MultiStageMpc); "sqp" builds one of them, ipopt, as its fallback
+CASADI_SOLVERS = ("ipopt", "sqpmethod", "fatrop")
 SHOOTING = ("multiple", "lifted", "single", "chain")
 HESSIANS = ("exact", "limited-memory")
 CONTINUATIONS = ("nominal", "branch")
@@ -101,8 +105,11 @@ class MpcConfig:
     safe_q_air_m3s: float = param(NOMINAL_FLOWS_M3S["q_air_m3s"], "safe (fallback) Q_air [m^3/s]",
                                   lo=0.0, hi=1e-3)
     # --- solver ----------------------------------------------------------------------------------
-    solver: str = param("ipopt", "NLP solver (sqpmethod: with the qrqp QP solver; fatrop: on shooting 'chain')",
-                        choices=SOLVERS)
+    solver: str = param("sqp", "NLP solver (sqp: the condensed SQP for this problem, Ipopt its fallback; "
+                        "ipopt; sqpmethod: CasADi's with qrqp; fatrop: on shooting 'chain')", choices=SOLVERS)
+    sqp_max_iter: int = param(30, "condensed SQP: iterations per solve before the Ipopt fallback", lo=1, hi=1000)
+    sqp_tol: float = param(1e-5, "condensed SQP: converged when no scaled flow moves more than this in a step "
+                           "(the step is taken; the next would be about its square)", lo=1e-14, hi=1e-2)
     # multiple: outputs of every (branch, step) as variables (with structured_derivatives the
     # fastest, measured); lifted: also the first-layer pre-activations (block-diagonal Hessian,
     # larger KKT); single: inputs only; chain: multiple shooting with the branches stacked and the
@@ -125,8 +132,8 @@ class MpcConfig:
                              choices=MU_STRATEGIES)
     warm_start: bool = param(True, "start from the shifted previous solution")
     warm_start_duals: bool = param(True, "also warm-start the multipliers (ipopt warm_start_init_point)")
-    deadline_s: float = param(5.0, "wall-clock limit per solve [s] (ipopt max_wall_time; later = fallback)",
-                              lo=1e-6, hi=3600.0)
+    deadline_s: float = param(5.0, "wall-clock limit per solve [s] (ipopt max_wall_time; later = fallback); "
+                              "0: none", lo=0.0, hi=3600.0)
     output_scale: Optional[Dict[str, Tuple[float, float]]] = param(
         None, "output name -> (offset, scale) of the scaled output variables", ros=False)
     extra_solver_options: Dict[str, Any] = param({}, "further nlpsol options ('ipopt.x': ipopt's x)", ros=False)
@@ -138,7 +145,7 @@ class MpcConfig:
     def validate(self) -> None:
         """Normalise (integral floats of integer fields, 'all', tuples) and check every field
         against its parameter range / choices and the cross-field rules; ValueError names them."""
-        for name in ("horizon", "robust_horizon", "max_iter"):
+        for name in ("horizon", "robust_horizon", "max_iter", "sqp_max_iter"):
             v = getattr(self, name)
             if isinstance(v, float) and v.is_integer():
                 setattr(self, name, int(v))

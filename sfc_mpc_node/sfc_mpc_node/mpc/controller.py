@@ -1,7 +1,7 @@
 """MPC controller: the NLP plus the safety layer (fallback, clipping, diagnostics).
 
 Fallback rule: when the state is not usable, the solve fails (solver status, non-finite numbers)
-or it runs past ``deadline_s``, the controller applies the last good plan's next input (the
+or it runs past ``deadline_s`` (0: no deadline), the controller applies the last good plan's next input (the
 nominal branch of the last successful plan, ``step - plan_step`` samples into it), else the
 configured safe input.  Whatever is applied is clipped to the input box and finite.
 """
@@ -16,7 +16,7 @@ import numpy as np
 from sfc_contract.narx import DECISION_NAMES, NarxState
 
 from .config import MpcConfig
-from .problem import I_D90, MultiStageMpc, Solution
+from .problem import I_D90, Solution
 
 SOURCE_MPC = "mpc"
 SOURCE_FALLBACK = "fallback"
@@ -41,6 +41,7 @@ class Decision:
     d90_max_m: float = float("nan")
     backoff_m: float = float("nan")
     nominal_backoff_m: float = float("nan")
+    solver_used: str = ""                   # which solver answered ("sqp", "ipopt"); "" when none ran
 
     @property
     def fallback(self) -> bool:
@@ -51,13 +52,13 @@ class Decision:
 
 
 class MpcController:
-    """Wraps a MultiStageMpc; ``step(state) -> Decision``.
+    """Wraps an MPC (:class:`.sqp.SqpMpc` or :class:`.problem.MultiStageMpc`); ``step(state) -> Decision``.
 
     ``force_failure`` (test / fault-injection hook): when set to a non-empty string the next
     solves are treated as failed with that reason (the solver still runs, so timing stays real).
     """
 
-    def __init__(self, mpc: MultiStageMpc):
+    def __init__(self, mpc):
         self.mpc = mpc
         self.cfg: MpcConfig = mpc.cfg
         lo, hi = self.cfg.bounds()
@@ -90,6 +91,7 @@ class MpcController:
                      d90_max_m=self.cfg.d90_max_m)
         if sol is not None:
             d.status, d.iterations, d.solve_time_s = sol.status, sol.iterations, sol.solve_time_s
+            d.solver_used = sol.solver_used
             d.cost = sol.cost if math.isfinite(sol.cost) else float("nan")
         if state is not None and state.problem() is None:
             d.stage_cost = self.mpc.economic_stage_cost(state, q)
@@ -121,7 +123,7 @@ class MpcController:
             return self._fallback(state, step, f"forced failure: {self.force_failure}", sol)
         if not sol.success:
             return self._fallback(state, step, f"solver failed: {sol.status}", sol)
-        if sol.solve_time_s > self.cfg.deadline_s:
+        if self.cfg.deadline_s > 0 and sol.solve_time_s > self.cfg.deadline_s:
             return self._fallback(state, step, f"deadline exceeded: {sol.solve_time_s:.3f} s > "
                                                f"{self.cfg.deadline_s:.3f} s", sol)
         if not (np.all(np.isfinite(sol.u_plan)) and np.all(np.isfinite(sol.y_pred))):
@@ -135,4 +137,4 @@ class MpcController:
                         stage_cost=sol.stage_cost, n_scenarios=self.mpc.n_branches,
                         horizon=self.mpc.horizon, predicted_d90_m=sol.d90_pred.copy(),
                         d90_max_m=self.cfg.d90_max_m, backoff_m=sol.backoff_m(self.cfg.d90_max_m),
-                        nominal_backoff_m=sol.nominal_backoff_m(self.cfg.d90_max_m))
+                        nominal_backoff_m=sol.nominal_backoff_m(self.cfg.d90_max_m), solver_used=sol.solver_used)

@@ -52,7 +52,7 @@ from sfc_contract.narx import LAG, N_Y, OUTPUT_NAMES, NarxState
 
 from .chain import ChainTranscription
 from .codegen import compile_functions
-from .config import MpcConfig
+from .config import CASADI_SOLVERS, MpcConfig
 from .derivatives import structured_derivatives
 from .scenarios import scenario_tree
 from .transcription import E_INIT, EPS_SCALE_M, I_D50, I_D90, N_FLOW, WEIGHT_NAMES, Parameters, Transcription
@@ -88,6 +88,8 @@ class Solution:
     lam_x: np.ndarray = field(repr=False, default=None)
     #: the solver's timing counters of this solve (t_wall_nlp_* [s], n_call_nlp_*), see ``parts_s``
     stats: dict = field(repr=False, default_factory=dict)
+    #: which solver answered: "sqp" (the condensed SQP), "ipopt" (also as the SQP's fallback), ...
+    solver_used: str = ""
 
     def parts_s(self) -> Dict[str, float]:
         """Where the solver's wall time went [s]: ``functions`` (the NLP's function and derivative
@@ -118,7 +120,12 @@ class MultiStageMpc:
 
     def __init__(self, artifact, config: Optional[MpcConfig] = None,
                  output_scale: Optional[Mapping[str, Sequence[float]]] = None):
-        self.cfg = cfg = config if config is not None else MpcConfig()
+        cfg = config if config is not None else MpcConfig()
+        if cfg.solver not in CASADI_SOLVERS:
+            # this class is the full NLP for CasADi's solvers: the condensed SQP (sqp.SqpMpc) builds
+            # it as its Ipopt reference and fallback
+            cfg = cfg.replace(solver="ipopt")
+        self.cfg = cfg
         self.kind = artifact.kind
         default_m = float(artifact.m) if getattr(artifact, "m", None) is not None else 2.0
         self.m_value = float(cfg.m_bll if cfg.m_bll is not None else default_m)
@@ -224,7 +231,8 @@ class MultiStageMpc:
         if cfg.solver == "ipopt":
             ip = {"print_level": 0, "sb": "yes", "tol": cfg.tol,
                   "acceptable_tol": cfg.acceptable_tol, "max_iter": int(cfg.max_iter),
-                  "linear_solver": "mumps", "max_wall_time": float(cfg.deadline_s),
+                  "linear_solver": "mumps",
+                  "max_wall_time": float(cfg.deadline_s) if cfg.deadline_s > 0 else 1e20,
                   "hessian_approximation": cfg.hessian, "mu_strategy": cfg.mu_strategy}
             if cfg.warm_start and cfg.warm_start_duals:
                 ip.update({"warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
@@ -362,7 +370,8 @@ class MultiStageMpc:
                        u_plan=self.unscale_u(plan_c), y_pred=ypred, eps_m=eps,
                        stage_cost=econ, x_opt=x, lam_g=np.asarray(res["lam_g"]).ravel(),
                        lam_x=np.asarray(res["lam_x"]).ravel(),
-                       stats={k: v for k, v in st.items() if k.startswith(("t_wall_nlp", "n_call_nlp"))})
+                       stats={k: v for k, v in st.items() if k.startswith(("t_wall_nlp", "n_call_nlp"))},
+                       solver_used=cfg.solver)
         if ok:
             self._prev = sol
         return sol
