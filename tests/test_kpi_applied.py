@@ -73,7 +73,7 @@ def test_sfc_run_exits_3_on_held_steps_unless_allowed(tmp_path, ros_domain):
     """A lockstep timeout shorter than the MPC's answers: every control step is a hold; sfc run says
     so and exits 3, with --allow-holds 0 (the bag is incomplete by design: --allow-incomplete)."""
     env = dict(os.environ, PYTHONPATH=os.path.join(ROOT, "sfc_cli") + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    base = [sys.executable, "-m", "sfc_cli", "run", "--model", "nn", "--steps", "6", "--lockstep-timeout", "0.02",
+    base = [sys.executable, "-m", "sfc_cli", "run", "--model", "nn", "--steps", "6", "--lockstep-timeout", "0.001",
             "--allow-incomplete", "--quiet", "--domain-id", str(ros_domain)]
     p = subprocess.run(base + ["--out", str(tmp_path / "strict")], env=env, capture_output=True, text=True,
                        timeout=300)
