@@ -8,7 +8,7 @@ start, and when the run is over. Every way of running the loop reads this one sp
   :class:`NodeSpec` into a launch_ros ``Node`` and shuts down when ``end_role`` exits;
 * ``sfc run`` starts the same executables as processes (``sfc_ros.launcher.Graph``) in
   ``nodes`` order and stops them with ``stop_last`` signalled after the others;
-* the in-process runner (``sfc_cli.inprocess``) builds the nodes' configurations from the same
+* the in-process runner (``sfc_experiments.inprocess``) builds the nodes' configurations from the same
   parameter files and values and drives their ROS-free logic;
 * the sweep's tasks (``sfc_cli.cs2_tasks``) use one of the two above.
 
@@ -48,6 +48,10 @@ START_ORDER = ("bridge", "recorder", "estimator", "mpc", "open_loop", "plant")
 #: comes first; open_loop.yaml's plan_deadline_s is 120 s)
 OPEN_LOOP_LOCKSTEP_TIMEOUT_S = 180.0
 #: the plant's start-up gating in the closed loop (wall seconds)
+#: the controller's wall-clock deadline_s per solve in these (lockstep) graphs unless the scenario's
+#: mpc mapping sets one: 0 = none. The plant's clock waits for every answer, so a deadline would
+#: only turn slow solves into fallbacks when the machine is loaded (a result depending on the load)
+NO_DEADLINE_S = 0.0
 STARTUP_TIMEOUT_S = 120.0
 STARTUP_SETTLE_S = 1.0
 EXIT_LINGER_S = 1.0
@@ -171,7 +175,7 @@ def closed_loop_graph(scenario: Scenario, model_kind: str, *, model_path: str = 
                  authority_controller=NODE_TABLE[controller][2])
     if open_loop:
         plant["lockstep_timeout_s"] = max(scenario.lockstep_timeout_s, OPEN_LOOP_LOCKSTEP_TIMEOUT_S)
-    ctrl = dict(scenario.mpc_parameters(), use_sim_time=True, model_path=model_path,
+    ctrl = dict({"deadline_s": NO_DEADLINE_S}, **scenario.mpc_parameters(), use_sim_time=True, model_path=model_path,
                 model_kind=model_kind, sample_time_s=float(scenario.sample_time_s),
                 authority_key_file=authority_key_file)
     if open_loop:
