@@ -157,7 +157,7 @@ def test_warmup_is_the_estimators_and_an_early_failed_solve_counts(tmp_path, cap
     # no valid state at all: every answer is warm-up
     never = write_loop_bag(tmp_path / "never", d90s[:3], solve[:3], cost[:3], success[:3], [False] * 3)
     assert bag_kpis(never) == {"steps": 0, "warmup_steps": 3, "warmup_source": "estimator",
-                               "d90_limit_m": 600e-6, "unauthenticated_input_steps": 0}
+                               "d90_limit_m": 600e-6, "unauthenticated_input_steps": 0, "deadline_passed_steps": 0}
     assert analyze_main([str(never), "--out", str(tmp_path / "an2"), "--no-figures"]) == 0
     assert "the MPC never answered a valid NARX state (3 warm-up steps)" in capsys.readouterr().out
 

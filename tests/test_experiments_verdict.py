@@ -96,6 +96,8 @@ def test_solver_fallbacks_count_ipopt_answers_when_sqp_was_asked_for_and_old_bag
     assert "solver_fallbacks" not in control_kpis(tables(solver_used=used))           # requested unknown
     old = control_kpis(tables(), requested_solver="sqp")                               # no solver_used field
     assert "solver_fallbacks" not in old and "solver_used" not in old
+    unfilled = control_kpis(tables(solver_used=[""] * 6), requested_solver="sqp")       # a writer that leaves it ''
+    assert "solver_fallbacks" not in unfilled and "solver_used" not in unfilled
     assert judge(k).accepted and judge(k).solver_fallbacks == 3
     assert "solver fallbacks" in format_table2({"nn": k}) and "solver fallbacks" not in format_table2({"nn": old})
 

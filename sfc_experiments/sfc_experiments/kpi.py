@@ -121,9 +121,9 @@ def solver_kpis(diag, requested_solver: Optional[str] = None) -> dict:
     out = {"deadline_passed_steps": 0}
     if "fallback_reason" in diag:
         out["deadline_passed_steps"] = int(diag["fallback_reason"].astype(str).str.startswith(DEADLINE_REASON).sum())
-    if "solver_used" in diag:
-        used = diag["solver_used"].astype(str)
-        out["solver_used"] = {str(k): int(n) for k, n in sorted(used.value_counts().items())}
+    used = diag["solver_used"].astype(str) if "solver_used" in diag else None
+    if used is not None and (used != "").any():        # '' : a writer that does not fill the field
+        out["solver_used"] = {str(k): int(n) for k, n in sorted(used[used != ""].value_counts().items())}
         if requested_solver is not None:
             out["solver_requested"] = requested_solver
             out["solver_fallbacks"] = int((used == SOLVER_FALLBACK[1]).sum()) \
