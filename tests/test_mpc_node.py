@@ -92,6 +92,7 @@ def test_node_answers_states_with_bounded_setpoints_and_fallbacks(ros_available,
         assert d[0].success and not d[0].fallback and d[0].model_kind == "nn"
         assert d[0].n_scenarios == 1 and d[0].horizon == 6 and len(d[0].predicted_d90_m) == 6
         assert d[0].iterations > 0 and math.isfinite(d[0].cost)
+        assert d[0].solver_used == "sqp" and d[3].solver_used == "sqp"     # the default solver answered
         assert d[0].backoff_m == pytest.approx(6e-4 - d[0].predicted_d90_m[0])
         assert d[1].fallback and "stale measurement" in d[1].fallback_reason
         assert d[2].fallback and "non-finite" in d[2].fallback_reason

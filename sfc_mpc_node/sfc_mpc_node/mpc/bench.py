@@ -1,23 +1,27 @@
-"""Benchmark: our multi-stage MPC vs do-mpc on the same problem, in one run.
+"""Benchmark: our multi-stage MPC against Ipopt and do-mpc on the same problem, in one run.
 
 For each model kind (nn, cqr, bll): the shipped artifact sfc_mpc_node/models/<kind>.json
 (``sfc_contract.paths.model_path``); a closed-loop-like sequence of NARX states (the surrogate's
 mean model as plant with seeded output noise, starting from its steady state at Q_PM / Q_TM / Q_air
 = 30 / 150 / 15 mL/min and w_cryst = 0.01, w_cryst stepping to 0.001 after a third of the steps so
-that the d90 bound becomes active, inputs from our controller); every state solved by ours
-(warm-started along the sequence, as in closed loop) and by do-mpc (its own warm start along the
-same sequence).  The optimum of both is
-compared with OUR objective evaluated at do-mpc's input plan (same NLP, see dompc_ref.py).
+that the d90 bound becomes active, inputs from our controller).  Every state is solved by ours (the
+default solver, the condensed SQP of :mod:`.sqp`) and by Ipopt on the full NLP
+(:class:`.problem.MultiStageMpc`, the reference), interleaved in one pass and each warm-started
+along the sequence as in closed loop: ``mpc_speedup_vs_ipopt_<kind>`` and
+``mpc_same_optimum_share_<kind>`` (|dJ|/max(1,|J|) <= 1e-6 and |du0| <= 1e-6 of the window, the
+criterion of scripts/mpc_reference.py).  do-mpc 5 (CQR, BLL) solves the same sequence with its own
+warm start; its optimum is compared with OUR objective evaluated at its input plan (same NLP, see
+dompc_ref.py): ``mpc_speedup_vs_dompc_<kind>``, ``mpc_dompc_same_optimum_share_<kind>``.
 
-Also per kind: where our solve's wall time goes (``mpc_part_ms_median_<kind>_python``: the
-Python work of ``solve`` around the solver call -- parameters, initial guess, warm start, the
-predictions of the result; ``_functions``: the NLP's function and derivative evaluations;
-``_ipopt``: the rest of the solver call -- linear solver, Ipopt's own work, the interface), the
-time per Ipopt iteration, the build time, and (not with --quick) the variants: lifted shooting,
-CasADi's generic derivatives, cold starts, the generated-C path (``codegen``) with its build
-time from a cold and from a warm code cache, and the tree as one stage-wise chain
+Also per kind: where the SQP's wall time goes (``mpc_part_ms_median_<kind>_linearisation`` /
+``_hessian`` / ``_qp`` / ``_line_search`` / ``_python``), and Ipopt's (``mpc_ipopt_part_ms_median_
+<kind>_python``: the Python work around the solver call; ``_functions``: the NLP's function and
+derivative evaluations; ``_ipopt``: linear solver, Ipopt's own work, the interface), the time per
+iteration, the build times, and (not with --quick) the CasADi variants against Ipopt's default:
+lifted shooting, CasADi's generic derivatives, cold starts, the generated-C path (``codegen``) with
+its build time from a cold and from a warm code cache, and the tree as one stage-wise chain
 (:mod:`.chain`) solved by Ipopt (``chain``) and by fatrop (``fatrop``), each with the largest
-difference of its optimum from the default's over the states.  ``--variants`` picks some of
+difference of its optimum from Ipopt's default over the states.  ``--variants`` picks some of
 them.  docs/mpc_performance.md has the figures.
 
     python -m sfc_mpc_node.mpc.bench [--quick] [--kinds cqr,bll] [--variants chain,fatrop]
@@ -42,12 +46,14 @@ from sfc_contract.narx import NarxState, regressor
 from sfc_contract.units import ml_min_to_m3s
 
 from ..surrogate import build_casadi, load_artifact
-from . import codegen
+from . import build_mpc, codegen
 from .config import MpcConfig
 from .problem import MultiStageMpc
 
-REL_TOL = 1e-4          # objective agreement (relative)
-U_TOL = 2e-3            # first-input agreement (fraction of the operating window)
+REL_TOL = 1e-4          # objective agreement with do-mpc (relative)
+U_TOL = 2e-3            # first-input agreement with do-mpc (fraction of the operating window)
+OPT_J_TOL = 1e-6        # the same optimum as Ipopt's: |dJ| / max(1, |J|) (scripts/mpc_reference.py)
+OPT_U_TOL = 1e-6        # ... and |du0| as a fraction of the operating window
 
 
 def load_model(kind: str):
@@ -142,30 +148,83 @@ VARIANTS = {"lifted": {"shooting": "lifted"}, "genericAD": {"structured_derivati
             "chain": {"shooting": "chain"}, "fatrop": {"shooting": "chain", "solver": "fatrop"}}
 
 
+def sqp_parts_ms(sols, walls) -> dict:
+    """Medians over the condensed SQP's solves [ms]: per solve its parts (linearisation: rollout with
+    sensitivities and the merit; hessian: the reduced Hessian and its assembly; qp: convexification
+    and the QP; line_search; python: the rest of ``solve``), per iteration, and the iterations."""
+    parts = {k: [] for k in ("linearisation", "hessian", "qp", "line_search", "python")}
+    for s, w in zip(sols, walls):
+        st = s.stats if s.solver_used == "sqp" else {}
+        inner = 0.0
+        for k in ("linearisation", "hessian", "qp", "line_search"):
+            v = float(st.get("t_" + k, np.nan))
+            parts[k].append(v * 1e3)
+            inner += v
+        parts["python"].append((w - inner) * 1e3)
+    out = {f"sqp_part_{k}_ms": float(np.nanmedian(v)) for k, v in parts.items()}
+    iters = max(1, sum(s.iterations for s in sols))
+    out["sqp_ms_per_iteration"] = float(np.sum(walls) / iters * 1e3)
+    out["sqp_iterations_median"] = float(np.median([s.iterations for s in sols]))
+    return out
+
+
+def same_optimum(a, b, win) -> Tuple[float, float]:
+    """(|dJ| / max(1, |J|), max |du0| as a fraction of the window) of solution a against b."""
+    return (abs(a.cost - b.cost) / max(1.0, abs(b.cost)), float(np.max(np.abs(a.u0 - b.u0) / win)))
+
+
 def bench_kind(kind: str, n_states: int, with_dompc: bool, log=print,
                variants=()):
     from .dompc_ref import DoMpcReference
     art, src = load_model(kind)
     cfg = MpcConfig()
+    win = np.array(cfg.bounds()[1]) - np.array(cfg.bounds()[0])
     t0 = time.perf_counter()
-    mpc = MultiStageMpc.from_artifact(art, cfg)
+    mpc = build_mpc(art, cfg)                      # the default: the condensed SQP
     build = time.perf_counter() - t0
-    states, sols, walls = closed_loop_states(art, mpc, n_states)
-    res = {"src": src, "build_s": build, "ours_ms": walls * 1e3,
-           "ours_iter": [s.iterations for s in sols], "ours_ok": [s.success for s in sols]}
-    res.update(parts_ms(sols, walls))
+    t0 = time.perf_counter()
+    ipopt = MultiStageMpc.from_artifact(art, cfg.replace(solver="ipopt"))
+    build_ipopt = time.perf_counter() - t0
+    states, _, _ = closed_loop_states(art, mpc, n_states)
+    # the timed pass: both solvers along the same states, interleaved, each warm-started along them
+    mpc.reset()
+    sols, walls, isols, iwalls = [], [], [], []
+    for st in states:
+        t1 = time.perf_counter()
+        sols.append(mpc.solve(st))
+        walls.append(time.perf_counter() - t1)
+        t1 = time.perf_counter()
+        isols.append(ipopt.solve(st))
+        iwalls.append(time.perf_counter() - t1)
+    walls, iwalls = np.array(walls), np.array(iwalls)
+    diffs = [same_optimum(a, b, win) for a, b in zip(sols, isols)]
+    agree = [a.success and b.success and dj <= OPT_J_TOL and du <= OPT_U_TOL
+             for (dj, du), a, b in zip(diffs, sols, isols)]
+    res = {"src": src, "build_s": build, "build_ipopt_s": build_ipopt, "ours_ms": walls * 1e3,
+           "ipopt_ms": iwalls * 1e3, "ours_iter": [s.iterations for s in sols],
+           "ours_ok": [s.success for s in sols], "ipopt_iter": [s.iterations for s in isols],
+           "same_optimum": np.array(agree), "max_dj": max(d[0] for d in diffs),
+           "max_du": max(d[1] for d in diffs),
+           "sqp_fallbacks": sum(s.solver_used != "sqp" for s in sols)}
+    res.update(sqp_parts_ms(sols, walls))
+    res.update(parts_ms(isols, iwalls))
     active = [bool(np.max(s.eps_m) > 1e-12
                    or np.max(s.d90_pred) > cfg.d90_max_m - 1e-8) for s in sols]
-    log(f"[{kind}] model: {src}; ours ({cfg.solver}, {cfg.shooting} shooting, {cfg.hessian} "
-        f"Hessian, mu {cfg.mu_strategy}, warm start): {mpc.n_variables} variables, "
-        f"{mpc.n_constraints} constraints, build {build:.2f} s; solve median "
-        f"{np.median(walls) * 1e3:.1f} ms, max {np.max(walls) * 1e3:.1f} ms, iterations "
-        f"{res['ours_iter']}; d90 bound active in {sum(active)}/{len(active)} states")
-    log(f"[{kind}] ours, where a solve's wall time goes (median over the states): python "
+    log(f"[{kind}] model: {src}; ours ({cfg.solver}: condensed SQP, warm start): {mpc.n_variables} "
+        f"unknowns, build {build:.2f} s; solve median {np.median(walls) * 1e3:.2f} ms, max "
+        f"{np.max(walls) * 1e3:.2f} ms, iterations {res['ours_iter']}, Ipopt fallbacks {res['sqp_fallbacks']}; "
+        f"d90 bound active in {sum(active)}/{len(active)} states; load {os.getloadavg()[0]:.1f}")
+    log(f"[{kind}] ours, per solve (median): linearisation {res['sqp_part_linearisation_ms']:.2f} ms, hessian "
+        f"{res['sqp_part_hessian_ms']:.2f} ms, qp {res['sqp_part_qp_ms']:.2f} ms, line search "
+        f"{res['sqp_part_line_search_ms']:.2f} ms, python {res['sqp_part_python_ms']:.2f} ms; "
+        f"{res['sqp_ms_per_iteration']:.2f} ms per iteration")
+    log(f"[{kind}] ipopt (the reference, {cfg.shooting} shooting, structured derivatives, interleaved): "
+        f"{ipopt.n_variables} variables, build {build_ipopt:.2f} s; solve median {np.median(iwalls) * 1e3:.1f} ms, "
+        f"max {np.max(iwalls) * 1e3:.1f} ms, iterations {res['ipopt_iter']}; python "
         f"{res['part_python_ms']:.2f} ms, functions {res['part_functions_ms']:.2f} ms, ipopt "
-        f"{res['part_ipopt_ms']:.2f} ms; {res['ms_per_iteration']:.2f} ms per iteration; function "
-        f"evaluations per solve (median) " + ", ".join(
-            f"{k} {v['n']:g} x {v['ms']:.3f} ms" for k, v in res["per_function"].items()))
+        f"{res['part_ipopt_ms']:.2f} ms; speed-up of ours {np.median(iwalls) / np.median(walls):.2f}x; same "
+        f"optimum (|dJ|/|J| <= {OPT_J_TOL:g}, |du0| <= {OPT_U_TOL:g} of the window) in {sum(agree)}/{len(agree)} "
+        f"(max {res['max_dj']:.1e}, {res['max_du']:.1e})")
     if variants:
         cold_dir = tempfile.mkdtemp(prefix="sfc_bench_code_cache_")
         if "codegen" in variants:
@@ -185,7 +244,7 @@ def bench_kind(kind: str, n_states: int, with_dompc: bool, log=print,
                     f"({res['codegen_build_cold_how']}), warm {vm.build_time_s:.2f} s "
                     f"({codegen.last_build['how']})")
             vw, vi, dj, du = [], [], [], []
-            for st, ref in zip(states, sols):
+            for st, ref in zip(states, isols):
                 t1 = time.perf_counter()
                 r = vm.solve(st)
                 vw.append(time.perf_counter() - t1)
@@ -196,20 +255,20 @@ def bench_kind(kind: str, n_states: int, with_dompc: bool, log=print,
             res[f"ours_{label}_dj"], res[f"ours_{label}_du"] = max(dj), max(du)
             log(f"[{kind}] ours variant {label} ({kw}): build {vm.build_time_s:.2f} s, solve "
                 f"median {np.median(vw) * 1e3:.1f} ms, max {np.max(vw) * 1e3:.1f} ms, "
-                f"iterations {vi} (sum {sum(vi)}, default {sum(res['ours_iter'])}); against the "
-                f"default max |dJ|/|J| {max(dj):.1e}, max |du0| {max(du):.1e} of the window")
+                f"iterations {vi} (sum {sum(vi)}, ipopt {sum(res['ipopt_iter'])}); against ipopt's "
+                f"max |dJ|/|J| {max(dj):.1e}, max |du0| {max(du):.1e} of the window")
         shutil.rmtree(cold_dir, ignore_errors=True)
     if not with_dompc:
         return res
     t0 = time.perf_counter()
-    ref = DoMpcReference(build_casadi(art), kind, cfg, mpc.m_value, mpc.y_off, mpc.y_sc)
+    ref = DoMpcReference(build_casadi(art), kind, cfg, ipopt.m_value, ipopt.y_off, ipopt.y_sc)
     res["dompc_build_s"] = time.perf_counter() - t0
     dwall, dJ, du, agree, dit = [], [], [], [], []
     for st, sol in zip(states, sols):
         z0, plan, wall, stats = ref.solve(st)
         dwall.append(wall)
         dit.append(int(stats.get("iter_count", 0)))
-        J_d = mpc.evaluate_plan(st, mpc.unscale_u(plan))
+        J_d = ipopt.evaluate_plan(st, ipopt.unscale_u(plan))
         rel = abs(J_d - sol.cost) / max(1.0, abs(sol.cost))
         dz = float(np.max(np.abs(z0 - mpc.scale_u(sol.u0))))
         dJ.append(rel)
@@ -224,7 +283,7 @@ def bench_kind(kind: str, n_states: int, with_dompc: bool, log=print,
         f"({ref.mpc.n_opt_x} variables); same optimum "
         f"(|dJ|/|J| <= {REL_TOL:g} and |du0| <= {U_TOL:g} of the window) in "
         f"{int(np.sum(agree))}/{len(agree)} states (max |dJ|/|J| {np.max(dJ):.2e}, "
-        f"max |du0| {np.max(du):.2e}); speedup (median) {np.median(dwall) / np.median(walls):.1f}x")
+        f"max |du0| {np.max(du):.2e}); speed-up of ours (median) {np.median(dwall) / np.median(walls):.1f}x")
     return res
 
 
@@ -245,15 +304,27 @@ def run(quick: bool = False, kinds=("nn", "cqr", "bll"), log=None,
                        variants=tuple(variants))
         out.append((f"mpc_solve_ms_median_{kind}", float(np.median(r["ours_ms"])), "ms"))
         out.append((f"mpc_solve_ms_max_{kind}", float(np.max(r["ours_ms"])), "ms"))
+        out.append((f"mpc_ipopt_solve_ms_median_{kind}", float(np.median(r["ipopt_ms"])), "ms"))
+        out.append((f"mpc_ipopt_solve_ms_max_{kind}", float(np.max(r["ipopt_ms"])), "ms"))
+        out.append((f"mpc_speedup_vs_ipopt_{kind}", float(np.median(r["ipopt_ms"]) / np.median(r["ours_ms"])), "x"))
+        out.append((f"mpc_same_optimum_share_{kind}", float(np.mean(r["same_optimum"])), "-"))
+        out.append((f"mpc_optimum_rel_dj_max_{kind}", r["max_dj"], "-"))
+        out.append((f"mpc_optimum_du0_max_{kind}", r["max_du"], "-"))
+        out.append((f"mpc_sqp_fallbacks_{kind}", float(r["sqp_fallbacks"]), "-"))
+        out.append((f"mpc_sqp_iterations_median_{kind}", r["sqp_iterations_median"], "-"))
+        out.append((f"mpc_ms_per_iteration_{kind}", r["sqp_ms_per_iteration"], "ms"))
+        for part in ("linearisation", "hessian", "qp", "line_search", "python"):
+            out.append((f"mpc_part_ms_median_{kind}_{part}", r[f"sqp_part_{part}_ms"], "ms"))
         for part in ("python", "functions", "ipopt"):
-            out.append((f"mpc_part_ms_median_{kind}_{part}", r[f"part_{part}_ms"], "ms"))
-        out.append((f"mpc_ms_per_iteration_{kind}", r["ms_per_iteration"], "ms"))
+            out.append((f"mpc_ipopt_part_ms_median_{kind}_{part}", r[f"part_{part}_ms"], "ms"))
+        out.append((f"mpc_ipopt_ms_per_iteration_{kind}", r["ms_per_iteration"], "ms"))
         out.append((f"mpc_build_s_{kind}", r["build_s"], "s"))
+        out.append((f"mpc_build_s_{kind}_ipopt", r["build_ipopt_s"], "s"))
         if "dompc_ms" in r:
             out.append((f"mpc_dompc_solve_ms_median_{kind}", float(np.median(r["dompc_ms"])), "ms"))
             out.append((f"mpc_speedup_vs_dompc_{kind}",
                         float(np.median(r["dompc_ms"]) / np.median(r["ours_ms"])), "x"))
-            out.append((f"mpc_same_optimum_share_{kind}", float(np.mean(r["agree"])), "-"))
+            out.append((f"mpc_dompc_same_optimum_share_{kind}", float(np.mean(r["agree"])), "-"))
         names = {"genericAD": "generic_ad"}
         for label in variants:
             name = f"{kind}_{names.get(label, label)}"
