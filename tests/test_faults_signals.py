@@ -139,9 +139,21 @@ def test_launch_style_signals_at_every_moment(tmp_path, ros_domain, moment, patt
         assert r.topics["/sfc/plant/outlet"].count >= 8
 
 
+def solving(pid: int, polls: int = 20, period_s: float = 0.002) -> bool:
+    """Whether the process' main thread runs without a break for ``polls`` polls ``period_s`` apart (a
+    node between callbacks sleeps in rcl_wait: 'S'; its timers' callbacks take well under a period)."""
+    for _ in range(polls):
+        if main_thread_state(pid) != "R":
+            return False
+        time.sleep(period_s)
+    return True
+
+
 def test_ctrl_c_during_a_solve_publishes_the_answer_and_exits_0(tmp_path, ros_domain):
-    """A SIGINT while the MPC solves (a long horizon makes the solve last): the solve finishes,
-    its setpoint goes out with the context still valid, then the node exits 0."""
+    """A SIGINT while the MPC solves (Ipopt to a tight tolerance over a long horizon makes the solve
+    last; the test waits until the MPC runs it): the solve finishes, its setpoint goes out with the
+    context still valid, then the node exits 0."""
+    from rclpy.duration import Duration
     from test_mpc_node import _state_msg
 
     from sfc_contract import paths
@@ -152,18 +164,21 @@ def test_ctrl_c_during_a_solve_publishes_the_answer_and_exits_0(tmp_path, ros_do
     art = load_artifact(paths.model_path("cqr"))
     graph = Graph(ros_domain, str(tmp_path / "logs"))
     mpc = graph.start("mpc", "sfc_mpc_node", "mpc_node", hold_signals=True,
-                      params={"model_kind": "cqr", "horizon": 40, "use_sim_time": False,
+                      params={"model_kind": "cqr", "horizon": 40, "use_sim_time": False, "solver": "ipopt",
                               "tol": 1e-12, "acceptable_tol": 1e-12, "max_iter": 3000,
                               "deadline_s": 4.0},
                       params_files=[str(paths.bringup_file("config", "mpc.yaml"))])
     probe = ControllerProbe(ros_domain, "sfc_test_solve_probe", mpc)
     sps, diags, pub, ex = probe.sps, probe.diags, probe.pub, probe.ex
     try:
-        probe.spin_until(lambda: pub.get_subscription_count() >= 1, 120.0, "mpc node subscribed")
+        probe.spin_until(lambda: pub.get_subscription_count() >= 1 and probe.feed.get_subscription_count() >= 1,
+                         120.0, "mpc node subscribed")
         probe.publish_feed(NOMINAL_W_CRYST)
-        time.sleep(0.3)
+        assert probe.feed.wait_for_all_acked(Duration(seconds=30)), "the MPC did not take the feed"
         pub.publish(_state_msg(NarxState, art, step=7))
-        time.sleep(0.4)                               # the solve is running now
+        assert pub.wait_for_all_acked(Duration(seconds=30)), "the MPC did not take the state"
+        probe.spin_until(lambda: diags or solving(mpc.pid), 60.0, "solve")
+        assert not diags, f"the solve had ended before the test saw it running ({diags[0].solve_time_s:.3f} s)"
         mpc.send_signal(signal.SIGINT)
         mpc.send_signal(signal.SIGINT)                # and a second Ctrl-C during it
         end = time.monotonic() + 90
@@ -182,20 +197,36 @@ def test_ctrl_c_during_a_solve_publishes_the_answer_and_exits_0(tmp_path, ros_do
     assert diags and diags[0].step == 7                 # the solve that was running when the signals came
 
 
+def main_thread_state(pid: int) -> str:
+    """The scheduler state of a process' main thread ('R' running, 'S' sleeping, ...; '' when gone)."""
+    stat = _proc(pid, f"task/{pid}/stat")
+    return stat.rsplit(")", 1)[1].split()[0] if stat else ""
+
+
+#: how long an idle node may take from SIGINT to its exit [s]: its spin loop ends within one 0.1 s
+#: slice (docs/faults.md), then the teardown (0.11 s in all here, at load 2.5 on 2 cores); a bound
+#: against a stop that waits (it once took 1.5 min), not a figure
+IDLE_STOP_BOUND_S = 2.0
+
+
 def test_an_idle_estimator_stops_at_once(tmp_path, ros_domain):
-    """SIGINT to an estimator waiting for measurements (in rcl_wait): it exits within a slice."""
+    """SIGINT to an estimator waiting for measurements (ready, its main thread asleep in rcl_wait): it
+    exits 0 within a slice and its teardown."""
     from sfc_contract.paths import bringup_file
 
     with Graph(ros_domain, str(tmp_path / "logs")) as graph:
         est = graph.start("estimator", "sfc_estimator", "estimator_node", {"use_sim_time": True},
                           params_files=[str(bringup_file("config", "estimator.yaml"))])
-        end = time.monotonic() + 60
-        while "estimator ready" not in est.output() and time.monotonic() < end:
-            time.sleep(0.05)
-        time.sleep(1.0)
+        end = time.monotonic() + 120                    # a budget against a hang
+        while not ("estimator ready" in est.output() and main_thread_state(est.pid) == "S"):
+            assert est.alive() and time.monotonic() < end, est.tail()
+            time.sleep(0.005)
+        t0 = time.monotonic()
         est.send_signal(signal.SIGINT)
-        rc = est.wait(timeout=60)          # a budget (a hang is the defect), not a figure
+        rc = est.wait(timeout=60)
+        took = time.monotonic() - t0
     assert rc == 0 and "Traceback" not in est.output(), est.output()[-2000:]
+    assert took < IDLE_STOP_BOUND_S, f"an idle estimator took {took:.2f} s to stop"
 
 
 @pytest.mark.parametrize("delay_s", [0.0, 0.01, 0.02, 0.05, 0.08, 0.15, 0.3, 0.6, 1.0, 1.5, 2.5])
