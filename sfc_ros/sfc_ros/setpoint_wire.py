@@ -4,9 +4,12 @@ The plant subscribes to /sfc/setpoint raw and reads each sample with :func:`pars
 layout of sfc_interfaces/msg/FlowSetpoint as :mod:`sfc_ros.cdr` reads it from the message
 definition, with tighter bounds on its strings: a length over its bound (a 100 kB ``source``) is
 refused from the length alone, the string never decoded or copied, so a flood of other publishers'
-samples costs microseconds each. A sample in another encoding (XCDR2 or anything unexpected) gives
-:data:`NOT_PLAIN_CDR`, and the caller deserializes it the ordinary way. tests/test_authority.py
-checks the parser against rclpy's deserialization.
+samples costs microseconds each. It reads up to the command's ``auth_tag``: the plant's own signer
+fields after it are empty on a command and not read. A sample that does not fit (truncated, a string
+over its bound) is an :class:`Oversized` naming the field (``length`` -1: the sample ends inside it);
+one in another encoding (XCDR2 or anything unexpected) gives :data:`NOT_PLAIN_CDR`, and the caller
+deserializes it the ordinary way. tests/test_authority.py checks the parser against rclpy's
+deserialization.
 """
 from __future__ import annotations
 
