@@ -1,7 +1,8 @@
 """sfc_ros.cdr, the one reader of serialized messages, against rclpy's serialization: every field of every
 sfc_interfaces message (and std_msgs/Header) as rclpy deserializes it, for random messages built from
 the definitions, at every alignment the header leaves and at the string lengths around each alignment;
-every truncation refused naming a field; bounds checked before a string or sequence is read."""
+every truncation refused naming a field; bounds checked before a string or sequence is read; a
+big-endian sample (written by hand: rclpy writes little-endian only) read as its little-endian twin."""
 from __future__ import annotations
 
 import array
@@ -235,3 +236,59 @@ def test_what_the_reader_does_not_read_is_refused_when_the_layout_is_built(ros_a
 
     with pytest.raises(TypeError, match="status: a sequence of NamespacedType"):
         cdr.layout(DiagnosticArray)
+
+
+class _BigEndianWriter:
+    """Plain CDR, big-endian, written field by field by hand (the oracle of the big-endian reader:
+    rclpy writes little-endian only)."""
+
+    def __init__(self):
+        self.b = bytearray(b"\x00\x00\x00\x00")          # CDR_BE
+
+    def put(self, fmt: str, *values, align: int = 0):
+        size = struct.calcsize(">" + fmt)
+        a = align or size
+        self.b += bytes((-(len(self.b) - 4)) % a)
+        self.b += struct.pack(">" + fmt, *values)
+
+    def string(self, s: str):
+        raw = s.encode("utf-8") + b"\x00"
+        self.put("I", len(raw))
+        self.b += raw
+
+
+def test_big_endian_samples_read_as_little_endian_ones(ros_available):
+    """An outlet written big-endian by hand gives the values and the canonical bytes of the same
+    outlet serialized by rclpy (little-endian), at every header alignment."""
+    from rclpy.serialization import serialize_message
+
+    from sfc_contract import loop_auth as la
+    from sfc_interfaces.msg import OutletMeasurement
+    from sfc_ros import cdr, loop_wire
+
+    lay = cdr.layout(OutletMeasurement)
+    for frame in range(9):
+        m = OutletMeasurement(step=77, t_pm_k=300.25, t_tm_k=-1.5, c_pm_kgkg=math.nan, d10_m=1e-4, d50_m=2e-4,
+                              d90_m=3e-4, particle_count=12345, signer_id="sfc_plänt", signer_sequence=2**63 + 5,
+                              signer_tag=list(range(32)))
+        m.header.stamp.sec, m.header.stamp.nanosec = -7, 999_999_999
+        m.header.frame_id = "f" * frame
+        w = _BigEndianWriter()
+        w.put("iI", m.header.stamp.sec, m.header.stamp.nanosec, align=4)
+        w.string(m.header.frame_id)
+        w.put("I", m.step)
+        w.put("6d", m.t_pm_k, m.t_tm_k, m.c_pm_kgkg, m.d10_m, m.d50_m, m.d90_m, align=8)
+        w.put("I", m.particle_count)
+        w.string(m.signer_id)
+        w.put("Q", m.signer_sequence)
+        w.put("32s", bytes(range(32)), align=1)
+        be, le = bytes(w.b), serialize_message(m)
+        e, got, end = lay.read(be)
+        assert e == ">" and end == len(be)
+        want = lay.read(le)[1]
+        assert [struct.pack(">d", v) if isinstance(v, float) else v for v in got] == \
+            [struct.pack(">d", v) if isinstance(v, float) else v for v in want], frame
+        c_be = loop_wire.canonical(la.OUTLET, be, OutletMeasurement)
+        c_le = loop_wire.canonical(la.OUTLET, le, OutletMeasurement)
+        assert c_be.canonical == c_le.canonical and c_be.byte_order == ">" and c_le.byte_order == "<"
+        assert struct.unpack_from(">Q", be, c_be.sequence_at)[0] == m.signer_sequence
