@@ -12,7 +12,7 @@ import numpy as np
 from sfc_contract.narx import LAG, SAMPLE_TIME_S, build_narx, shift_regressor
 from sfc_contract.narx import OUTPUT_NAMES as Y_NAMES
 from sfc_contract.units import M3S_PER_ML_MIN
-from sfc_mpc_node.surrogate.artifact import SurrogateArtifact
+from sfc_mpc_node.surrogate.artifact import KINDS, SurrogateArtifact
 
 from .data import Split, TrajectoryDataset
 
@@ -67,7 +67,7 @@ def one_step_metrics(art: SurrogateArtifact, split: Split, y_range=None) -> Dict
 
 def table1(results: Dict[str, Dict]) -> str:
     """Side-by-side text table: ours vs the paper (results: kind -> one_step_metrics)."""
-    kinds = [k for k in ("nn", "cqr", "bll") if k in results]
+    kinds = [k for k in KINDS if k in results]
     lines = ["Table 1 -- one-step prediction on unseen test data (scaled MSE averaged over the "
              "6 outputs: standardised, and min-max scaled to the dataset's output range; interval "
              "coverage averaged over outputs)", ""]
@@ -157,7 +157,7 @@ def plot_free_run(arts: Dict[str, SurrogateArtifact], Y: np.ndarray, U: np.ndarr
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    kinds = [k for k in ("nn", "cqr", "bll") if k in arts]
+    kinds = [k for k in KINDS if k in arts]
     rows = [("c_pm_kgkg", 1.0, "c [kg/kg]"), ("d90_m", 1e6, "d90 [um]")]
     fig, axes = plt.subplots(len(rows), len(kinds), figsize=(4.2 * len(kinds), 5.6),
                              sharex=True, squeeze=False)
