@@ -61,14 +61,23 @@ def _stop_daemon(cli: dict, domain: int) -> None:
 
 class Launch:
     """``ros2 launch sfc_bringup sfc_closed_loop.launch.py name:=value ...`` in its own process
-    group (as from a terminal), output to ``log``."""
+    group (as from a terminal), output to ``log``; its log directory (ROS_LOG_DIR) beside it."""
 
     def __init__(self, cli: dict, domain: int, log: Path, **arguments):
         self.log = Path(log)
+        self.ros_log = self.log.with_name(f"{self.log.stem}_ros_log")
         cmd = [*LAUNCH, *[f"{k}:={v}" for k, v in arguments.items()]]
         with open(self.log, "w") as fh:
-            self.popen = subprocess.Popen(cmd, env=_env(cli, domain), stdout=fh, stderr=subprocess.STDOUT,
-                                          stdin=subprocess.DEVNULL, start_new_session=True)
+            self.popen = subprocess.Popen(cmd, env={**_env(cli, domain), "ROS_LOG_DIR": str(self.ros_log)},
+                                          stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                          start_new_session=True)
+
+    def assert_run_files(self, roles=("recorder", "estimator", "mpc", "plant")) -> None:
+        """After the launch: its log directory keeps each node's values file, and the run's keys
+        (sfc/keys/) are gone."""
+        run = _run_dir(self.ros_log)
+        assert sorted(f.name for f in run.iterdir()) == sorted(f"{r}.yaml" for r in roles), list(run.iterdir())
+        assert not [f for f in self.ros_log.rglob("*") if f.suffix in (".key", ".keyring")]
 
     def output(self) -> str:
         return self.log.read_text(errors="replace")
@@ -166,6 +175,7 @@ def test_ros2_launch_runs_the_closed_loop_bit_for_bit_as_sfc_run(ros2_cli, ros_d
     launch = Launch(ros2_cli, ros_domain, tmp_path / "launch.log", scenario=scenario, model_kind="cqr",
                     output_dir=tmp_path / "launch_bag", **launch_args)
     _assert_clean_end(launch, launch.wait(budget_s=1800), GRAPH)
+    launch.assert_run_files()
 
     p = subprocess.run([f"{ROOT}/bin/sfc", "run", "--scenario", scenario, "--model", "cqr", *run_args,
                         "--out", tmp_path / "run_bag", "--domain-id", str(ros_domain), "--quiet"],
@@ -328,6 +338,7 @@ def test_launch_file_refuses_what_launch_cannot_read(ros2_cli, ros_domain, tmp_p
     env, capture, out, logs = _capture_env(ros2_cli, tmp_path)
     missing = tmp_path / "no" / "authority.key"
     for args, said in ((["record:=yes"], "'yes'"), (["max_steps:=ten"], "max_steps:='ten'"),
+                       (["live_port:=x"], "live_port:='x': an integer"),
                        ([f"authority_key_file:={missing}"], str(missing))):
         p = ros2(env, ros_domain, "launch", "sfc_bringup", "sfc_closed_loop.launch.py", *args,
                  "--launch-prefix", capture, timeout=300)
@@ -705,6 +716,7 @@ def test_ctrl_c_of_ros2_launch(live):
     assert live.launch.alive(), live.launch.output()[-3000:]
     live.launch.interrupt(times=2)
     _assert_clean_end(live.launch, live.launch.wait(budget_s=120), interrupted=True)
+    live.launch.assert_run_files()          # the keys removed at Ctrl-C as well
     assert (live.bag / "metadata.yaml").is_file()
     reader = open_bag(live.bag)
     assert not reader.truncated, reader.problem

@@ -88,13 +88,15 @@ LIVE = IfCondition(LaunchConfiguration("live"))
 CONDITIONS = {"recorder": RECORD, "bridge": LIVE}
 
 
-def _int_or_none(name: str, text: str):
-    if not text:
+def _int(name: str, text: str, empty_ok: bool = False):
+    """The integer of launch argument ``name`` (None for '' when ``empty_ok``: the scenario's)."""
+    if empty_ok and not text:
         return None
     try:
         return int(text)
     except ValueError:
-        raise ValueError(f"launch argument {name}:={text!r}: an integer or '' (the scenario's)") from None
+        raise ValueError(f"launch argument {name}:={text!r}: an integer"
+                         + (" or '' (the scenario's)" if empty_ok else "")) from None
 
 
 def _parameter_value(value):
@@ -147,7 +149,9 @@ class ClosedLoopValues(Action):
             return LaunchConfiguration(name).perform(context)
 
         scenario = load_scenario(arg("scenario")).with_overrides(
-            seed=_int_or_none("seed", arg("seed")), control_steps=_int_or_none("max_steps", arg("max_steps")))
+            seed=_int("seed", arg("seed"), empty_ok=True),
+            control_steps=_int("max_steps", arg("max_steps"), empty_ok=True))
+        live_port = _int("live_port", arg("live_port"))
         key_arg = arg("authority_key_file")
         if not key_arg:
             raise RuntimeError("authority_key_file:='' : the launch file always runs with the command authority "
@@ -165,7 +169,7 @@ class ClosedLoopValues(Action):
                 else key_arg
             spec = closed_loop_graph(
                 scenario, arg("model_kind"), output_dir=arg("output_dir"), record=record, live=live,
-                live_port=int(arg("live_port")), authority_key_file=key_file,
+                live_port=live_port, authority_key_file=key_file,
                 params_files={role: arg(f"{role}_params") for role in FILE_ROLES},
                 # producer authentication (docs/authority.md): a key ring per node, fresh per launch
                 authority_keyrings=provision_keyrings(self.__keys))
