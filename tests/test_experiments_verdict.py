@@ -14,7 +14,7 @@ import pandas as pd
 import pytest
 from conftest import ROOT
 
-from sfc_experiments import ConfigError, Exit, RunRequest, check_request, judge, scenario_of
+from sfc_experiments import ConfigError, Exit, RunRequest, check_request, judge, run_experiment, scenario_of
 from sfc_experiments.exits import MEANING, table_markdown, worst
 from sfc_experiments.kpi import control_kpis, format_table2
 
@@ -84,6 +84,8 @@ def test_fallbacks_are_counted_not_rejected_and_a_passed_deadline_rejects():
     reasons[3] = "deadline exceeded: 6.120 s > 5.000 s"
     k = control_kpis(tables(fallback_reason=reasons))
     assert k["deadline_passed_steps"] == 1 and k["fallbacks"] == 2
+    reasons[4] = "solver failed: Maximum_WallTime_Exceeded"                  # Ipopt's max_wall_time = deadline_s
+    assert control_kpis(tables(fallback_reason=reasons))["deadline_passed_steps"] == 2
     v = judge(k)
     assert v.exit_code == Exit.REJECTED and "passed the scenario's deadline_s" in v.reason
 
@@ -279,3 +281,24 @@ def test_the_cli_has_no_second_copy_of_the_model_kinds():
 
     assert model_kinds() == tuple(KINDS) and CS2_KINDS is KINDS
 
+
+
+def test_a_passed_deadline_is_a_verdict_item_and_no_deadline_gives_none():
+    """The real MPC in process (sfc_experiments' in-process runner, 3 control steps): with the
+    scenario's deadline_s shorter than any solve every counted answer is a 'deadline exceeded'
+    fallback and the verdict rejects the run; without one (deadline_s 0 in lockstep) none is."""
+    from sfc_contract.scenario import load_scenario
+
+    base = load_scenario("case_study_1").with_overrides(control_steps=3)
+    free = scenario_of(RunRequest(scenario=base, model="nn"))
+    res = run_experiment(RunRequest(scenario=free, model="nn", runner="inprocess"))
+    assert res.series.config.mpc.deadline_s == 0.0
+    assert res.kpis["deadline_passed_steps"] == 0 and res.verdict.accepted, res.verdict.reason
+    tight = base.with_overrides(mpc=dict(base.mpc, deadline_s=1e-9))
+    res = run_experiment(RunRequest(scenario=tight, model="nn", runner="inprocess"))
+    assert res.series.config.mpc.deadline_s == 1e-9
+    reasons = [d["fallback_reason"] for d in res.series.diagnostics]
+    passed = [r for r in reasons if r.startswith(("deadline exceeded", "solver failed: Maximum_WallTime_Exceeded"))]
+    assert res.kpis["deadline_passed_steps"] == len(passed) == 3, reasons       # the 3 counted steps
+    assert not res.verdict.accepted and res.verdict.exit_code == Exit.REJECTED
+    assert "passed the scenario's deadline_s" in res.verdict.reason

@@ -20,7 +20,7 @@ The KPIs come from three topics of the bag (tables of ``sfc_bags.analyze.load_ta
   ``applied_hold_steps`` / ``applied_other_steps`` count them over the whole run, warm-up included
   (what the run's verdict checks, sfc_experiments.verdict; ``sfc run`` exits 3 on them).
 * ``deadline_passed_steps``: MPC answers that were fallbacks because the wall-clock ``deadline_s``
-  passed (their ``fallback_reason`` starts with :data:`DEADLINE_REASON`), over the whole run.
+  passed (their ``fallback_reason`` starts with one of :data:`DEADLINE_REASONS`), over the whole run.
 * ``solver_used``: how many answers each NLP solver gave (the diagnostics' ``solver_used``; absent in
   bags from before the field); ``solver_fallbacks``: the answers by ipopt while the run asked for
   sqp (:data:`SOLVER_FALLBACK`), when the requested solver is known.
@@ -108,9 +108,10 @@ def applied_kpis(applied, first_step: int) -> dict:
     return out
 
 
-#: how the MPC's fallback_reason of an answer whose deadline passed starts
-#: (sfc_mpc_node.mpc.controller: "deadline exceeded: <t> s > <deadline> s")
-DEADLINE_REASON = "deadline exceeded"
+#: how the MPC's fallback_reason of an answer whose deadline passed starts: the controller's own
+#: check after the solve (sfc_mpc_node.mpc.controller: "deadline exceeded: <t> s > <deadline> s") and
+#: Ipopt stopped by its max_wall_time, which is the same deadline_s ("solver failed: <status>")
+DEADLINE_REASONS = ("deadline exceeded", "solver failed: Maximum_WallTime_Exceeded")
 #: (requested solver, the solver that answered instead): a solver fallback
 SOLVER_FALLBACK = ("sqp", "ipopt")
 
@@ -120,7 +121,7 @@ def solver_kpis(diag, requested_solver: Optional[str] = None) -> dict:
     solver and (``requested_solver`` known) ``solver_fallbacks``; see the module docstring."""
     out = {"deadline_passed_steps": 0}
     if "fallback_reason" in diag:
-        out["deadline_passed_steps"] = int(diag["fallback_reason"].astype(str).str.startswith(DEADLINE_REASON).sum())
+        out["deadline_passed_steps"] = int(diag["fallback_reason"].astype(str).str.startswith(DEADLINE_REASONS).sum())
     used = diag["solver_used"].astype(str) if "solver_used" in diag else None
     if used is not None and (used != "").any():        # '' : a writer that does not fill the field
         out["solver_used"] = {str(k): int(n) for k, n in sorted(used[used != ""].value_counts().items())}
