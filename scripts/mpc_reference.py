@@ -1,18 +1,22 @@
 #!/usr/bin/env python
 """Reference optima of the multi-stage MPC: record them once, check any later solver against them.
 
-    python scripts/mpc_reference.py record [--out FILE]     # today's optima -> FILE
-    python scripts/mpc_reference.py check  [--ref FILE]     # re-solve, compare, exit 1 on a mismatch
-    python scripts/mpc_reference.py check --no-case-study --config '{"shooting": "chain"}'
+    python scripts/mpc_reference.py record [--out FILE] [--objectives tracking]
+                                                            # Ipopt's optima -> FILE (the sections named)
+    python scripts/mpc_reference.py check  [--ref FILE]     # re-solve with the default solver, compare,
+                                                            # exit 1 on a mismatch
+    python scripts/mpc_reference.py check --no-case-study --config '{"solver": "ipopt", "shooting": "chain"}'
                                                             # the same for a non-default MpcConfig
 
 What is stored (default tests/support/mpc_reference.json), with the digest of each shipped
 artifact so that a retrained model is reported instead of compared:
 
 * the benchmark sequence (``sfc_mpc_node.mpc.bench.closed_loop_states``, 20 states per kind, NN /
-  CQR / BLL): every NARX state and our warm-started solution of it (first move u0, cost,
-  iterations).  ``check`` re-solves the STORED states in the same order with the same warm start,
-  so both solvers see identical inputs;
+  CQR / BLL), for the economic objective (``bench``) and the tracking one (``bench_tracking``):
+  every NARX state and Ipopt's warm-started solution of it (first move u0, cost, iterations), the
+  reference (recorded with ``solver: ipopt``, MultiStageMpc).  ``check`` re-solves the STORED
+  states in the same order with the same warm start by the configured solver (default: the
+  condensed SQP), so both solvers see identical inputs;
 * case study 1 in process (``sfc_cli.inprocess.run_inprocess``, 150 steps, CQR): the applied
   setpoints and the cost of every step.  A closed loop feeds every solution back, so ``check``
   compares the whole trajectory.
@@ -35,11 +39,14 @@ import time
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-for _sub in ("sfc_contract", "sfc_ros", "sfc_plant", "sfc_estimator", "sfc_mpc_node", "sfc_cli", "bags"):
+for _sub in ("sfc_contract", "sfc_ros", "sfc_plant", "sfc_estimator", "sfc_mpc_node", "sfc_cli", "sfc_experiments",
+             "bags"):
     sys.path.insert(0, os.path.join(ROOT, _sub))
 
 DEFAULT_REF = os.path.join(ROOT, "tests", "support", "mpc_reference.json")
 KINDS = ("nn", "cqr", "bll")
+#: objective -> the reference file's section of its benchmark sequences
+SECTIONS = {"economic": "bench", "tracking": "bench_tracking"}
 N_STATES = 20
 DEADLINE_S = 3600.0
 J_TOL = 1e-6
@@ -57,11 +64,12 @@ def _window():
     return np.array(hi) - np.array(lo)
 
 
-def bench_sequence(kind: str) -> dict:
+def bench_sequence(kind: str, objective: str = "economic") -> dict:
+    """Ipopt's optima (the reference) along the benchmark sequence."""
     from sfc_mpc_node.mpc import MpcConfig, MultiStageMpc
     from sfc_mpc_node.mpc.bench import closed_loop_states, load_model
     art, _ = load_model(kind)
-    mpc = MultiStageMpc.from_artifact(art, MpcConfig(deadline_s=DEADLINE_S))
+    mpc = MultiStageMpc.from_artifact(art, MpcConfig(deadline_s=DEADLINE_S, solver="ipopt", objective=objective))
     states, sols, _ = closed_loop_states(art, mpc, N_STATES)
     return {"digest": _digest(kind),
             "states": [{"y_history": s.y_history.tolist(), "u_history": s.u_history.tolist(),
@@ -74,11 +82,11 @@ def bench_sequence(kind: str) -> dict:
 def resolve_sequence(kind: str, ref: dict, config=None):
     """Our solutions of the stored states, warm-started in order (u0 (n, 3), cost (n,), iterations)."""
     from sfc_contract.narx import NarxState
-    from sfc_mpc_node.mpc import MpcConfig, MultiStageMpc
+    from sfc_mpc_node.mpc import MpcConfig, build_mpc
     from sfc_mpc_node.mpc.bench import load_model
     art, _ = load_model(kind)
-    mpc = MultiStageMpc.from_artifact(art, config or MpcConfig(deadline_s=DEADLINE_S))
-    u0, cost, iters = [], [], []
+    mpc = build_mpc(art, config or MpcConfig(deadline_s=DEADLINE_S))
+    u0, cost, iters, used = [], [], [], []
     for s in ref["states"]:
         st = NarxState(y_history=np.array(s["y_history"]), u_history=np.array(s["u_history"]),
                        w_cryst=s["w_cryst"], step=s["step"])
@@ -86,10 +94,13 @@ def resolve_sequence(kind: str, ref: dict, config=None):
         u0.append(sol.u0)
         cost.append(sol.cost)
         iters.append(sol.iterations)
+        used.append(sol.solver_used)
+    mpc.solvers_used = used
     return np.array(u0), np.array(cost), iters, mpc
 
 
-def case_study_1() -> dict:
+def case_study_1(solver: str = None) -> dict:
+    """Case study 1 in process with mpc.yaml (``solver`` replacing its solver when given)."""
     import re
     import tempfile
 
@@ -99,6 +110,9 @@ def case_study_1() -> dict:
     text = paths.bringup_file("config", "mpc.yaml").read_text()
     text, n = re.subn(r"^(\s*deadline_s:)\s*[0-9.eE+-]+", rf"\g<1> {DEADLINE_S}", text, flags=re.M)
     assert n == 1, "mpc.yaml: no deadline_s"
+    if solver:
+        text, n = re.subn(r"^(\s*solver:)\s*\S+", rf"\g<1> {solver}", text, flags=re.M)
+        assert n == 1, "mpc.yaml: no solver"
     with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
         f.write(text)
     try:
@@ -118,15 +132,23 @@ def rel_dj(a, b):
     return np.where(both_nan, 0.0, np.abs(a - b) / np.maximum(1.0, np.abs(b)))
 
 
-def record(out: str) -> int:
-    ref = {"criterion": {"rel_cost": J_TOL, "u0_of_window": U_TOL}, "bench": {}}
-    for kind in KINDS:
+def record(out: str, objectives=tuple(SECTIONS), with_case_study: bool = True) -> int:
+    """Ipopt's optima into ``out``: the sections of ``objectives`` (and case study 1) are replaced,
+    the rest of an existing file is kept."""
+    ref = {"criterion": {"rel_cost": J_TOL, "u0_of_window": U_TOL}}
+    if os.path.isfile(out):
+        with open(out) as f:
+            ref.update(json.load(f))
+    for objective in objectives:
+        section = ref[SECTIONS[objective]] = {}
+        for kind in KINDS:
+            t0 = time.perf_counter()
+            section[kind] = bench_sequence(kind, objective)
+            print(f"[{kind}, {objective}] {N_STATES} states recorded ({time.perf_counter() - t0:.1f} s)")
+    if with_case_study:
         t0 = time.perf_counter()
-        ref["bench"][kind] = bench_sequence(kind)
-        print(f"[{kind}] {N_STATES} states recorded ({time.perf_counter() - t0:.1f} s)")
-    t0 = time.perf_counter()
-    ref["case_study_1"] = case_study_1()
-    print(f"[case study 1] {ref['case_study_1']['steps']} steps recorded ({time.perf_counter() - t0:.1f} s)")
+        ref["case_study_1"] = case_study_1(solver="ipopt")
+        print(f"[case study 1] {ref['case_study_1']['steps']} steps recorded ({time.perf_counter() - t0:.1f} s)")
     with open(out, "w") as f:
         json.dump(ref, f, indent=1)
     print(f"wrote {out}")
@@ -141,18 +163,26 @@ def check(path: str, with_case_study: bool = True, config: dict = None) -> int:
     win = _window()
     cfg = MpcConfig(**{"deadline_s": DEADLINE_S, **(config or {})})
     bad = 0
-    for kind in KINDS:
-        r = ref["bench"][kind]
-        if r["digest"] != _digest(kind):
-            print(f"[{kind}] the shipped artifact changed since the reference was recorded: not compared")
+    for objective, section in SECTIONS.items():
+        if section not in ref:
+            print(f"[{objective}] no reference recorded (record --objectives {objective})")
+            bad += 1
             continue
-        u0, cost, iters, _ = resolve_sequence(kind, r, cfg)
-        dj = float(np.max(rel_dj(cost, r["cost"])))
-        du = float(np.max(np.abs(u0 - np.array(r["u0"])) / win))
-        ok = dj <= J_TOL and du <= U_TOL
-        bad += not ok
-        print(f"[{kind}] {len(cost)} states: max |dJ|/|J| {dj:.2e}, max |du0| {du:.2e} of the window, "
-              f"iterations {iters} (reference {r['iterations']}): {'same optimum' if ok else 'DIFFERENT'}")
+        for kind in KINDS:
+            r = ref[section][kind]
+            if r["digest"] != _digest(kind):
+                print(f"[{kind}, {objective}] the shipped artifact changed since the reference was recorded: "
+                      "not compared")
+                continue
+            u0, cost, iters, mpc = resolve_sequence(kind, r, cfg.replace(objective=objective))
+            dj = float(np.max(rel_dj(cost, r["cost"])))
+            du = float(np.max(np.abs(u0 - np.array(r["u0"])) / win))
+            ok = dj <= J_TOL and du <= U_TOL
+            bad += not ok
+            used = sorted(set(mpc.solvers_used))
+            print(f"[{kind}, {objective}] {len(cost)} states by {'/'.join(used)}: max |dJ|/|J| {dj:.2e}, max |du0| "
+                  f"{du:.2e} of the window, iterations {iters} (reference {r['iterations']}): "
+                  f"{'same optimum' if ok else 'DIFFERENT'}")
     if with_case_study and "case_study_1" in ref:
         r = ref["case_study_1"]
         if r["digest"] != _digest("cqr"):
@@ -175,13 +205,15 @@ def main(argv=None) -> int:
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("record")
     r.add_argument("--out", default=DEFAULT_REF)
+    r.add_argument("--objectives", default=",".join(SECTIONS), help="comma-separated: economic,tracking")
+    r.add_argument("--no-case-study", action="store_true")
     c = sub.add_parser("check")
     c.add_argument("--ref", default=DEFAULT_REF)
     c.add_argument("--no-case-study", action="store_true")
     c.add_argument("--config", default="{}", help="MpcConfig fields as JSON for the bench sequences")
     a = ap.parse_args(argv)
     if a.cmd == "record":
-        return record(a.out)
+        return record(a.out, tuple(o for o in a.objectives.split(",") if o), not a.no_case_study)
     return check(a.ref, not a.no_case_study, json.loads(a.config))
 
 

@@ -11,7 +11,7 @@ from sfc_contract.narx import NarxState
 from sfc_mpc_node.mpc import MpcConfig, MpcController, MultiStageMpc, SqpMpc, build_mpc
 from sfc_mpc_node.mpc import sqp_kernels as K
 from sfc_mpc_node.mpc.bench import closed_loop_states, load_model
-from sfc_mpc_node.mpc.qp import box_qp, solve_soft_box_qp
+from sfc_mpc_node.mpc.qp import box_qp, box_qp_np, solve_soft_box_qp
 from sfc_mpc_node.mpc.transcription import I_D90
 
 J_TOL = 1e-6        # the reference criterion (scripts/mpc_reference.py)
@@ -164,15 +164,18 @@ def test_qp_matches_ipopt_on_random_qps_of_this_structure(seed):
     assert up.any() or dn.any()
 
 
-def test_box_qp_warm_start_gives_the_same_solution():
+@pytest.mark.parametrize("solver", [box_qp, box_qp_np])
+def test_box_qp_warm_start_gives_the_same_solution(solver):
+    """Both box QPs (compiled, numpy) reach the same multipliers, and from them at once."""
     rng = np.random.default_rng(0)
     P = rng.normal(size=(20, 30))
     M, r = P.T @ P, rng.normal(size=30)
     ub = np.where(np.arange(30) < 15, 2.0, np.inf)
-    cold, it_cold, ok = box_qp(M, r, ub, np.zeros(30))
-    warm, it_warm, ok2 = box_qp(M, r, ub, cold)
+    cold, it_cold, ok = solver(M, r, ub, np.zeros(30))
+    warm, it_warm, ok2 = solver(M, r, ub, cold)
     assert ok and ok2 and it_warm <= 2
     np.testing.assert_allclose(warm, cold, atol=1e-10)
+    np.testing.assert_allclose(cold, box_qp_np(M, r, ub, np.zeros(30))[0], atol=1e-9)
 
 
 # ---- same optimum as Ipopt -------------------------------------------------------------------

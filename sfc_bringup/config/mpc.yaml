@@ -55,7 +55,7 @@ sfc_mpc_node:
     # --- solver (defaults: the fastest robust configuration measured by sfc_mpc_node.mpc.bench)
     solver: sqp                             # sqp (condensed SQP, Ipopt its fallback) | ipopt | sqpmethod | fatrop (needs shooting: chain)
     sqp_max_iter: 30                        # condensed SQP: iterations per solve before the Ipopt fallback
-    sqp_tol: 1.0e-5                         # condensed SQP: converged when no scaled flow moves more in a step
+    sqp_tol: 1.0e-4                         # condensed SQP: converged when no scaled flow moves more in a step
     shooting: multiple                      # multiple | lifted | single | chain (the tree as one stage-wise chain)
     hessian: exact                          # exact | limited-memory
     structured_derivatives: true            # exact Jacobian / Hessian assembled from the network structure

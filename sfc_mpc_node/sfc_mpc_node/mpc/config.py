@@ -108,7 +108,7 @@ class MpcConfig:
     solver: str = param("sqp", "NLP solver (sqp: the condensed SQP for this problem, Ipopt its fallback; "
                         "ipopt; sqpmethod: CasADi's with qrqp; fatrop: on shooting 'chain')", choices=SOLVERS)
     sqp_max_iter: int = param(30, "condensed SQP: iterations per solve before the Ipopt fallback", lo=1, hi=1000)
-    sqp_tol: float = param(1e-5, "condensed SQP: converged when no scaled flow moves more than this in a step "
+    sqp_tol: float = param(1e-4, "condensed SQP: converged when no scaled flow moves more than this in a step "
                            "(the step is taken; the next would be about its square)", lo=1e-14, hi=1e-2)
     # multiple: outputs of every (branch, step) as variables (with structured_derivatives the
     # fastest, measured); lifted: also the first-layer pre-activations (block-diagonal Hessian,

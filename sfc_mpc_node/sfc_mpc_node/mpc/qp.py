@@ -22,7 +22,9 @@ bound is violated.
 The box QP is solved by a primal active-set method on lam (each iteration: the minimiser on the
 face of the free multipliers, a ratio test to stay in the box, then the release of the fixed
 multipliers whose gradient has the wrong sign), warm-started from the previous SQP iteration's
-multipliers.  tests/test_mpc_qp.py checks it against Ipopt on random QPs of this structure.
+multipliers; compiled with numba where it is installed (``box_qp``), numpy otherwise
+(``box_qp_np``, the same iterations).  L^-1 of a bound's unit vector is computed when the bound
+first joins.  tests/test_mpc_sqp.py checks the QP against Ipopt on random QPs of this structure.
 """
 from __future__ import annotations
 
@@ -31,7 +33,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve, solve_triangular
 
-__all__ = ["QpResult", "box_qp", "solve_soft_box_qp"]
+from . import sqp_kernels
+
+__all__ = ["QpResult", "box_qp", "box_qp_np", "solve_soft_box_qp"]
 
 
 @dataclass
@@ -44,8 +48,8 @@ class QpResult:
     ok: bool
 
 
-def box_qp(M: np.ndarray, r: np.ndarray, ub: np.ndarray, lam0: np.ndarray, max_iter: int = 500,
-           tol: float = 1e-12):
+def box_qp_np(M: np.ndarray, r: np.ndarray, ub: np.ndarray, lam0: np.ndarray, max_iter: int = 500,
+              tol: float = 1e-12):
     """min 1/2 lam' M lam + r' lam over 0 <= lam <= ub (M symmetric positive semidefinite; ub may
     hold +inf).  Returns (lam, iterations, converged)."""
     m = r.shape[0]
@@ -114,6 +118,113 @@ def box_qp(M: np.ndarray, r: np.ndarray, ub: np.ndarray, lam0: np.ndarray, max_i
     return lam, it, False
 
 
+def _box_qp_loops(M, r, ub, lam0, max_iter=500, tol=1e-12):
+    """:func:`box_qp_np` for numba (the same iterations; the free block solved by LAPACK)."""
+    m = r.shape[0]
+    lam = np.empty(m)
+    for i in range(m):
+        lam[i] = min(max(lam0[i], 0.0), ub[i])
+    if m == 0:
+        return lam, 0, True
+    scale = 1.0
+    rmax = 1.0
+    for i in range(m):
+        scale = max(scale, abs(M[i, i]))
+        rmax = max(rmax, abs(r[i]))
+    reg = 1e-13 * scale
+    gtol = tol * rmax
+    state = np.zeros(m, dtype=np.int64)         # 0 free, -1 at 0, +1 at ub
+    for i in range(m):
+        if lam[i] <= 0.0:
+            state[i] = -1
+        elif lam[i] >= ub[i]:
+            state[i] = 1
+    F = np.empty(m, dtype=np.int64)
+    grad = np.empty(m)
+    it = 0
+    while it < max_iter:
+        it += 1
+        nf = 0
+        for i in range(m):
+            if state[i] == 0:
+                F[nf] = i
+                nf += 1
+        if nf > 0:
+            MFF = np.empty((nf, nf))
+            rhs = np.empty(nf)
+            for a in range(nf):
+                ia = F[a]
+                acc = -r[ia]
+                for j in range(m):
+                    if state[j] != 0 and lam[j] != 0.0:
+                        acc -= M[ia, j] * lam[j]
+                rhs[a] = acc
+                for c in range(nf):
+                    MFF[a, c] = M[ia, F[c]]
+                MFF[a, a] += reg
+            target = np.linalg.solve(MFF, rhs)
+            t = 1.0
+            block = -1
+            block_up = False
+            for a in range(nf):
+                i = F[a]
+                step = target[a] - lam[i]
+                if step < 0.0 and target[a] < 0.0:
+                    ta = -lam[i] / step
+                    if ta < t:
+                        t, block, block_up = ta, i, False
+                elif step > 0.0 and target[a] > ub[i]:
+                    ta = (ub[i] - lam[i]) / step
+                    if ta < t:
+                        t, block, block_up = ta, i, True
+            if block >= 0:
+                t = max(t, 0.0)
+                for a in range(nf):
+                    i = F[a]
+                    lam[i] += t * (target[a] - lam[i])
+                if block_up:
+                    lam[block] = ub[block]
+                    state[block] = 1
+                else:
+                    lam[block] = 0.0
+                    state[block] = -1
+                continue
+            for a in range(nf):
+                lam[F[a]] = target[a]
+        for i in range(m):
+            acc = r[i]
+            for j in range(m):
+                if lam[j] != 0.0:
+                    acc += M[i, j] * lam[j]
+            grad[i] = acc
+        worst = -1
+        worst_v = 0.0
+        any_wrong = False
+        for i in range(m):
+            v = 0.0
+            if state[i] == -1 and grad[i] < -gtol:
+                v = -grad[i]
+            elif state[i] == 1 and grad[i] > gtol:
+                v = grad[i]
+            if v > 0.0:
+                any_wrong = True
+                if v > worst_v:
+                    worst, worst_v = i, v
+        if not any_wrong:
+            return lam, it, True
+        if it > max_iter // 2:          # late: one at a time (the classical rule, no cycling)
+            state[worst] = 0
+        else:
+            for i in range(m):
+                if (state[i] == -1 and grad[i] < -gtol) or (state[i] == 1 and grad[i] > gtol):
+                    state[i] = 0
+    return lam, it, False
+
+
+#: the box QP that runs: compiled with numba where the kernels are (sqp_kernels.COMPILED)
+box_qp = sqp_kernels.numba.njit(cache=True)(_box_qp_loops) if sqp_kernels.COMPILED else box_qp_np
+
+
 def solve_soft_box_qp(L: np.ndarray, g: np.ndarray, A: np.ndarray, b: np.ndarray, pen: np.ndarray,
                       lo: np.ndarray, hi: np.ndarray, lam_soft0: np.ndarray = None,
                       bounds0: np.ndarray = None, max_outer: int = 30) -> QpResult:
@@ -122,26 +233,32 @@ def solve_soft_box_qp(L: np.ndarray, g: np.ndarray, A: np.ndarray, b: np.ndarray
     ``lam_soft0`` warm-starts the soft multipliers, ``bounds0`` (n,) int (+1 upper, -1 lower, 0
     none) the bounds in the first working set."""
     n, m = g.shape[0], b.shape[0]
-    Linv = solve_triangular(L, np.eye(n), lower=True, check_finite=False)
-    w = Linv @ g
-    Ps = Linv @ A.T if m else np.zeros((n, 0))
+    w = solve_triangular(L, g, lower=True, check_finite=False)
+    Ps = solve_triangular(L, A.T, lower=True, check_finite=False) if m else np.zeros((n, 0))
     work = np.zeros(n, dtype=np.int64) if bounds0 is None else np.asarray(bounds0, dtype=np.int64).copy()
     lam_s = np.zeros(m) if lam_soft0 is None else np.asarray(lam_soft0, dtype=float).copy()
     lam_b = np.zeros(n)
     total, ok = 0, False
     tol_b = 1e-12
-    d = -(Linv.T @ w)
+    cols = {}                      # bound k -> L^-1 e_k, computed when k first joins the working set
+    d = -solve_triangular(L, w, lower=True, trans="T", check_finite=False)
     for outer in range(1, max_outer + 1):
         K = np.flatnonzero(work)
+        new = [k for k in K if k not in cols]
+        if new:
+            E = np.zeros((n, len(new)))
+            E[new, np.arange(len(new))] = 1.0
+            for k, col in zip(new, solve_triangular(L, E, lower=True, check_finite=False).T):
+                cols[k] = col
         sgn = work[K].astype(float)
-        P = np.hstack([Ps, Linv[:, K] * sgn]) if K.size else Ps
+        P = np.hstack([Ps, np.column_stack([cols[k] for k in K]) * sgn]) if K.size else Ps
         bb = np.concatenate([b, np.where(sgn > 0, hi[K], -lo[K])]) if K.size else b
         ub = np.concatenate([pen, np.full(K.size, np.inf)])
         M = P.T @ P
         r = P.T @ w + bb
         lam, it, conv = box_qp(M, r, ub, np.concatenate([lam_s, np.abs(lam_b[K])]))
         total += it
-        d = -(Linv.T @ (w + P @ lam))
+        d = -solve_triangular(L, w + P @ lam, lower=True, trans="T", check_finite=False)
         lam_s = lam[:m]
         lam_b = np.zeros(n)
         lam_b[K] = lam[m:] * sgn

@@ -452,7 +452,8 @@ class SqpMpc:
             step = float(np.max(np.abs(d)))
             if step <= cfg.sqp_tol:
                 # converged: near the solution the steps contract quadratically (measured: the next
-                # is 0.1-5 x the square of this one), so this last one is taken whole
+                # is 0.1-5 x the square of this one, so <= 5e-8 after a step of 1e-4), so this last
+                # one is taken whole
                 return self._to_local(np.clip(v + d, 0.0, 1.0)), lam, bounds, it, stats
             # Armijo on the L1 merit with the QP model's predicted decrease
             pred = -(g @ d + pen * float(np.sum(np.maximum(cr + Jc @ d, 0.0)))
