@@ -170,7 +170,7 @@ def report(prog: str, result: RunResult, as_json: bool = False) -> int:
         return int(v.exit_code)
     from sfc_experiments.kpi import format_kpis
 
-    print(json.dumps(result.kpis, indent=2) if as_json else "\n".join(
+    print(json.dumps(dict(result.kpis, verdict=v.to_dict()), indent=2) if as_json else "\n".join(
         [format_kpis(result.request.model, result.kpis)] + check.table_lines()))
     print(f"bag: {result.bag}")
     for code, text in v.reasons:            # what the plant applied: the controller's only, ...
@@ -203,7 +203,7 @@ def main(argv: Optional[list] = None) -> int:
     add_arguments(parser)
     parser.add_argument("--out", default="",
                         help="bag directory to write (default bags/runs/<scenario>_<model>_<time>)")
-    parser.add_argument("--json", action="store_true", help="print the KPIs as JSON")
+    parser.add_argument("--json", action="store_true", help="print the KPIs and the verdict as JSON")
     parser.add_argument("--allow-holds", action="store_true",
                         help="accept steps where the plant held its previous setpoint (lockstep misses); by "
                              "default any applied flows not from the MPC or its fallback (a hold, another "
