@@ -5,11 +5,11 @@
     python scripts/render_readme.py --check    # exit 1 with a diff when README and the file disagree
 
 README holds each generated table between ``<!-- figures:begin NAME -->`` and
-``<!-- figures:end -->``; NAME is a key of :data:`TABLES`, which says which figures each row shows,
-with what description and target. The values, units, commits, dates and loads come only from the
-results file, which ``make bench`` (``sfc bench``) writes and merges (sfc_cli/bench.py); a figure a
-table names that the file lacks is an error, not an empty cell. tests/test_readme_figures.py runs
-the check.
+``<!-- figures:end -->``; NAME is a key of :data:`TABLES` (which figures each row shows, with what
+description and target) or of :data:`GRIDS` (tables whose cells name their figures). The values,
+units, commits, dates and loads come only from the results file, which ``make bench`` (``sfc
+bench``) writes and merges (sfc_cli/bench.py); a figure a table names that the file lacks is an
+error, not an empty cell. tests/test_readme_figures.py runs the check.
 """
 from __future__ import annotations
 
@@ -95,6 +95,32 @@ TABLES = {
 }
 
 
+#: tables laid out otherwise: name -> (header cells, rows of cell templates); ``{figure}`` in a cell
+#: is that figure's value and unit; a last column "recorded" names where the row's figures come from
+GRIDS = {
+    "fresh_clone": (
+        ("from a fresh clone", "installs", "venv size", "install + build wall time (loaded machine)"),
+        (("`make demo` (runtime)", "`requirements.txt`", "{install_venv_mb_runtime}",
+          "{install_total_s_runtime} (pip {install_pip_s_runtime} + colcon {install_colcon_s_runtime})"),
+         ("`make test` (everything)", "`requirements-dev.txt`", "{install_venv_gb_full}",
+          "{install_total_s_full} (pip {install_pip_s_full} + colcon {install_colcon_s_full})")),
+    ),
+    "install": (
+        ("", "runtime (`make demo`, `make setup-runtime`)", "everything (`make test`, `make setup`)"),
+        (("venv", "{install_venv_mb_runtime}: CasADi {install_pkg_mb_casadi}, SciPy {install_pkg_mb_scipy}, "
+          "pandas {install_pkg_mb_pandas}, the ROS 2 wheels, numpy, matplotlib, Foxglove SDK",
+          "{install_venv_gb_full}: + torch {install_pkg_gb_torch}, its CUDA libraries {install_pkg_gb_cuda} and "
+          "triton {install_pkg_gb_triton}, do-mpc, Dask, rosbags, pytest, ruff"),
+         ("pip install", "{install_pip_s_runtime}", "{install_pip_s_full}"),
+         ("colcon build of `ros_ws/`", "{install_colcon_s_runtime}", "{install_colcon_s_full}"),
+         ("total (`make setup-runtime` / `make setup`)", "{install_total_s_runtime}", "{install_total_s_full}"),
+         ("then `make demo` itself (case study 1 for NN, CQR, BLL: {demo_case_study_1_s}; the tracking "
+          "comparison: {demo_tracking_s})", "{demo_s}", "–")),
+    ),
+}
+FIGURE = re.compile(r"\{([a-z0-9_]+)\}")
+
+
 def read_results(path: Path = RESULTS) -> dict:
     """{figure: row} of the results file; ValueError on another header or a figure listed twice."""
     with open(path, newline="", encoding="utf-8") as fh:
@@ -138,9 +164,24 @@ def _recorded(rows: list) -> str:
     return "; ".join(seen)
 
 
+def _render_grid(name: str, results: dict) -> str:
+    header, rows = GRIDS[name]
+    lines = ["| " + " | ".join((*header, "recorded (commit, date)")) + " |", "|---" * (len(header) + 1) + "|"]
+    for cells in rows:
+        figures = [f for c in cells for f in FIGURE.findall(c)]
+        missing = [f for f in figures if f not in results]
+        if missing:
+            raise KeyError(f"table {name}: {', '.join(missing)} not in {RESULTS.name}")
+        text = [FIGURE.sub(lambda m: _value(results[m.group(1)]), c) for c in cells]
+        lines.append("| " + " | ".join((*text, _recorded([results[f] for f in figures]))) + " |")
+    return "\n".join(lines)
+
+
 def render(name: str, results: dict) -> str:
-    """The markdown table ``name`` of :data:`TABLES` from the results; KeyError naming a figure the
-    results lack."""
+    """The markdown table ``name`` of :data:`TABLES` or :data:`GRIDS` from the results; KeyError
+    naming a figure the results lack."""
+    if name in GRIDS:
+        return _render_grid(name, results)
     lines = ["| figure | value | target | recorded (commit, date) |", "|---|---|---|---|"]
     for text, figures, target in TABLES[name]:
         missing = [f for f in figures if f not in results]
@@ -159,8 +200,8 @@ def update(text: str, results: dict) -> str:
         if m.start() < pos:
             raise ValueError(f"figures block {m.group(1)!r} begins inside another block")
         name = m.group(1)
-        if name not in TABLES:
-            raise ValueError(f"unknown figures block {name!r} (known: {', '.join(TABLES)})")
+        if name not in TABLES and name not in GRIDS:
+            raise ValueError(f"unknown figures block {name!r} (known: {', '.join([*TABLES, *GRIDS])})")
         end = text.find(END, m.end())
         if end < 0:
             raise ValueError(f"figures block {name!r} has no {END}")

@@ -33,7 +33,7 @@ def test_readme_tables_are_the_results_file_rendered():
     """Every generated block of README is what the results file renders (run
     ``python scripts/render_readme.py`` after a ``make bench``), and every table is in README."""
     text = README.read_text(encoding="utf-8")
-    assert sorted(render.blocks(text)) == sorted(render.TABLES)
+    assert sorted(render.blocks(text)) == sorted([*render.TABLES, *render.GRIDS])
     assert render.update(text, render.read_results(RESULTS)) == text
     assert render.main(["--check"]) == 0
 
@@ -59,6 +59,10 @@ def test_a_figure_missing_from_the_results_file_is_an_error(tmp_path):
     bench.write_results(short, rows)
     with pytest.raises(KeyError, match="train_cqr_s"):
         render.main(["--check", "--results", str(short)])
+    rows = [r for r in csv.DictReader(RESULTS.open(newline="", encoding="utf-8")) if r["figure"] != "demo_s"]
+    bench.write_results(short, rows)
+    with pytest.raises(KeyError, match="demo_s"):
+        render.render("install", render.read_results(short))
     text = "x\n<!-- figures:begin nosuch -->\n<!-- figures:end -->\n"
     with pytest.raises(ValueError, match="nosuch"):
         render.update(text, render.read_results(RESULTS))
@@ -80,6 +84,7 @@ def test_results_file_rows_say_where_each_figure_comes_from():
         else:
             assert r["source"].startswith("sfc bench") and r["module"] and float(r["load_avg"]) >= 0, r
     shown = {f for rows_ in render.TABLES.values() for _, figures, _ in rows_ for f in figures}
+    shown |= {f for _, cells in render.GRIDS.values() for row in cells for c in row for f in render.FIGURE.findall(c)}
     assert shown <= {r["figure"] for r in rows}
 
 
