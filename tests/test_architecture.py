@@ -157,12 +157,19 @@ def _launch_tree():
 
 
 def _default_scenario_of_launch_file(tree) -> str:
-    """The default_value of DeclareLaunchArgument("scenario", ...), resolved to a string (a
-    literal, or a name imported from sfc_contract.scenario)."""
+    """The default of the launch argument "scenario" -- DeclareLaunchArgument("scenario",
+    default_value=...) or a row ("scenario", default, description) of the table the file declares
+    its arguments from -- resolved to a string (a literal, or a name imported from
+    sfc_contract.scenario)."""
     for node in ast.walk(tree):
+        default = None
         if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "DeclareLaunchArgument" \
                 and node.args and isinstance(node.args[0], ast.Constant) and node.args[0].value == "scenario":
             [default] = [k.value for k in node.keywords if k.arg == "default_value"]
+        elif isinstance(node, ast.Tuple) and len(node.elts) == 3 and isinstance(node.elts[0], ast.Constant) \
+                and node.elts[0].value == "scenario":
+            default = node.elts[1]
+        if default is not None:
             if isinstance(default, ast.Constant):
                 return default.value
             assert isinstance(default, ast.Name), ast.dump(default)
@@ -185,9 +192,9 @@ def _calls_in(func: ast.FunctionDef) -> set:
 
 
 def test_launch_file_and_sfc_run_start_the_same_graph(tmp_path):
-    """One graph specification (sfc_contract.graph.closed_loop_graph): the launch file's _graph and
-    sfc run build their nodes from it, for the same case study 1 (the launch file's arguments are
-    evaluated as written there)."""
+    """One graph specification (sfc_contract.graph.closed_loop_graph): the launch file's
+    ClosedLoopValues action and sfc run build their nodes from it, for the same case study 1 (the
+    launch file's arguments are evaluated as written there)."""
     from sfc_cli import run as sfc_run
     from sfc_contract.graph import closed_loop_graph
     from sfc_contract.scenario import load_scenario
@@ -199,10 +206,12 @@ def test_launch_file_and_sfc_run_start_the_same_graph(tmp_path):
     args = parser.parse_args([])
     assert args.scenario == launch_default == "case_study_1"
 
-    [graph_fn] = [n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "_graph"]
+    [values] = [n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "ClosedLoopValues"]
+    [graph_fn] = [n for n in values.body if isinstance(n, ast.FunctionDef) and n.name == "execute"]
     calls = _calls_in(graph_fn)
-    assert {"load_scenario", "with_overrides", "closed_loop_graph", "Node"} <= calls, calls
-    assert not {"plant_parameters", "mpc_parameters"} & calls, "the launch file computes parameters itself"
+    assert {"load_scenario", "with_overrides", "closed_loop_graph"} <= calls, calls
+    assert "Node" in _calls_in(tree)
+    assert not {"plant_parameters", "mpc_parameters"} & _calls_in(tree), "the launch file computes parameters itself"
     from sfc_experiments import api
 
     [spec_fn] = [n for n in ast.parse(Path(api.__file__).read_text()).body
@@ -214,8 +223,12 @@ def test_launch_file_and_sfc_run_start_the_same_graph(tmp_path):
     overrides = [n for n in ast.walk(graph_fn) if isinstance(n, ast.Call)
                  and getattr(n.func, "attr", None) == "with_overrides"]
     assert len(overrides) == 1
+    # the launch file's own helpers (plain Python) evaluate the arguments, each '' here
+    helpers = {}
+    exec(compile(ast.Module([n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "_int"], []),
+                 str(LAUNCH_FILE), "exec"), helpers)
     kwargs = {k.arg: eval(compile(ast.Expression(k.value), str(LAUNCH_FILE), "eval"),
-                          {"int": int}, {"arg": {"seed": "", "max_steps": ""}})
+                          helpers, {"arg": lambda name: ""})
               for k in overrides[0].keywords}
     assert kwargs == {"seed": None, "control_steps": None}
     scenario = sfc_run.scenario_from_args(args)
