@@ -1,11 +1,10 @@
 """The in-process closed loop (sfc_experiments.inprocess) against the real ROS node graph: for the same
 scenario, seeds and surrogate, the applied setpoints and the outlet series are BIT-IDENTICAL -- the
-graph run with sfc_cli.run.run_closed_loop on a private domain and read back from its bag with
-sfc_bags.reader, the in-process run here and in a Dask worker process (where the sweep runs it).
+graph run through the experiment API (sfc_experiments.run_experiment) on a private domain and read
+back from its bag with sfc_bags.reader, the in-process run here and in a Dask worker process (where the sweep runs it).
 20 control steps of case study 1 with the w_cryst step after 10 of them."""
 from __future__ import annotations
 
-import argparse
 import os
 
 import numpy as np
@@ -52,19 +51,16 @@ def _inprocess_in_worker(scenario, model):
     "bll",
 ])
 def test_inprocess_loop_is_bit_identical_to_the_ros_graph(tmp_path, ros_domain, model):
-    from sfc_cli.run import add_arguments, run_closed_loop
+    from sfc_experiments import RunRequest, run_experiment
     from sfc_experiments.inprocess import run_inprocess
 
     scenario_path = scenario_file(tmp_path, SWITCH_AFTER)
-    parser = argparse.ArgumentParser()
-    add_arguments(parser)
-    args = parser.parse_args(["--scenario", scenario_path, "--steps", str(STEPS), "--model", model,
-                              "--domain-id", str(ros_domain), "--quiet", "--timeout", "300"])
-    args.out = str(tmp_path / "bag")
-    res = run_closed_loop(args)
-    scenario = res["scenario"]
-    assert scenario.control_steps == STEPS and res["exit_codes"]["plant"] == 0
-    graph = closed_loop_series(res["bag"])
+    res = run_experiment(RunRequest(scenario=scenario_path, control_steps=STEPS, model=model, domain_id=ros_domain,
+                                    quiet=True, timeout_s=300.0, out=str(tmp_path / "bag"), analyze=False))
+    scenario = res.scenario
+    assert scenario.control_steps == STEPS and res.exit_codes["plant"] == 0
+    assert res.verdict.accepted, res.verdict.reason
+    graph = closed_loop_series(res.bag)
 
     run = run_inprocess(scenario, model)
     # the run covers what the graph did: warm-up + 20 answered steps, the feed step inside it
@@ -80,7 +76,7 @@ def test_inprocess_loop_is_bit_identical_to_the_ros_graph(tmp_path, ros_domain, 
     # and the KPIs the sweep takes from the in-process run are the bag's (solve times aside)
     from sfc_experiments.kpi import bag_kpis
 
-    mine, theirs = run.kpis(), bag_kpis(res["bag"])
+    mine, theirs = run.kpis(), bag_kpis(res.bag)
     assert set(mine) == set(theirs), set(mine) ^ set(theirs)
     for key, value in theirs.items():
         if key.startswith("solve_time"):
