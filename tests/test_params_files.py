@@ -4,9 +4,10 @@ still refuses a malformed, duplicate-key or empty file with one line naming it.
 
 tests/data/launch_ros_params_*.yaml are files exactly as the real Jazzy launch_ros writes them
 (its temporary parameter files: lists as ``!!python/tuple``, bytes as ``!!binary``, nested dicts
-flattened): ``launch_ros_params_plant.yaml`` is what ``ros2 launch sfc_bringup
-sfc_closed_loop.launch.py`` gives the plant, ``launch_ros_params_all_types.yaml`` one value of
-every type a launch file may pass (``ALL_TYPES`` below). tests/test_ros2_cli.py regenerates both
+flattened): ``launch_ros_params_plant.yaml`` is what launch_ros writes for the graph's plant
+values handed to a ``Node`` as a dict (sfc_closed_loop.launch.py itself hands each node a values
+file of its run's log directory), ``launch_ros_params_all_types.yaml`` one value of every type a
+launch file may pass (``ALL_TYPES`` below). tests/test_ros2_cli.py regenerates both
 with the real launch_ros and compares them with these copies, so they cannot drift from what
 launch_ros writes.
 """
