@@ -26,13 +26,13 @@ ros2cli: setup    ## the real ROS 2 command line / launch for the tests, into .r
 lint: setup       ## ruff over the whole repository (ruff.toml)
 	$(ENV) ruff check .
 
-test: setup lint ros2cli  ## lint, then the default test suite (~18 min on 2 cores)
+test: setup lint ros2cli  ## lint, then the default test suite (its wall time: README, Tests)
 	$(PYTEST) -q
 
 test-all: setup ros2cli  ## every test, the slow ones included
 	$(PYTEST) -q -m "slow or not slow"
 
-bench: setup      ## every benchmark, one 'name: value unit' line per figure
+bench: setup      ## every benchmark, one 'name: value unit' line per figure, merged into docs/bench_results.csv
 	$(ENV) bin/sfc bench
 
 bench-quick: setup
