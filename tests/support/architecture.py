@@ -37,6 +37,8 @@ ROSDEP_KEYS = {
     "matplotlib": "python3-matplotlib",
     "torch": "python3-torch",
     "casadi": "python3-casadi",
+    "numba": "python3-numba",
+    "threadpoolctl": "python3-threadpoolctl",
     "mcap": "python3-mcap",
     "mcap_ros2": "python3-mcap-ros2",
     "rosbags": "python3-rosbags",

@@ -44,7 +44,7 @@ from sfc_contract.narx import LAG, N_U, N_Y, OUTPUT_NAMES, NarxState
 
 from . import sqp_kernels as K
 from .config import MpcConfig
-from .qp import solve_soft_box_qp
+from .qp import box_qp, solve_soft_box_qp
 from .sqp_model import Unsupported, tree_arrays
 from .transcription import EPS_SCALE_M, I_D50, I_D90, N_FLOW, WEIGHT_NAMES, Parameters
 
@@ -341,6 +341,8 @@ class SqpMpc:
         z = np.full((nb, N, N_FLOW), 0.5)
         if self._forward(z, p, sens=True):
             self._linearise(z, p, np.zeros((nb, N)))
+        box_qp(np.eye(1), np.zeros(1), np.ones(1), np.zeros(1))
+
 
     # ---- the solve -----------------------------------------------------------------------------
     def _initial_plan(self, p, prev, plan_guess):
@@ -475,3 +477,18 @@ class SqpMpc:
             if time.perf_counter() - t0 > deadline:
                 return None
         return None
+
+
+def warm_cache() -> float:
+    """Compile (or load) every kernel of the condensed SQP into numba's cache: a controller of the
+    shipped NN model solves one state.  scripts/setup.sh runs it, so that no controller compiles
+    (~20 s here) when it starts.  Returns the seconds it took."""
+    from sfc_contract import paths
+
+    from ..surrogate import load_artifact
+    t0 = time.perf_counter()
+    art = load_artifact(paths.model_path("nn"))
+    mpc = SqpMpc.from_artifact(art, MpcConfig(horizon=3))
+    u = np.concatenate([mpc.u_lo + 0.5 * mpc.u_rng, [0.01]])
+    mpc.solve(NarxState(y_history=np.tile(art.y_mean, (LAG, 1)), u_history=np.tile(u, (LAG, 1)), w_cryst=0.01))
+    return time.perf_counter() - t0
