@@ -94,7 +94,7 @@ def _tables(d50_um, valid_from=4, target=500e-6, n_scen=1, horizon=3, json_pred=
 
 
 def test_tracking_errors_count_the_control_steps_after_the_warm_up():
-    from sfc_cli.tracking import tracking_errors
+    from sfc_experiments.tracking import tracking_errors
 
     d50 = [100.0] * 4 + [510.0, 490.0, 530.0, 470.0, 500.0]     # the warm-up (4 steps) far off: not counted
     e = tracking_errors(_tables(d50), 500e-6)
@@ -121,8 +121,8 @@ def test_first_step_band_of_the_diagnostics(json_pred):
 
 
 def test_figures_from_tables_are_pngs(tmp_path):
-    from sfc_cli.tracking import comparison_figure, tracking_errors
     from sfc_experiments.figures import case_study_figure
+    from sfc_experiments.tracking import comparison_figure, tracking_errors
 
     tabs = _tables([400.0, 420.0, 450.0, 480.0, 505.0, 495.0, 510.0, 490.0], n_scen=3)
     p = case_study_figure(tabs, tmp_path / "figures" / "case_study.png")
