@@ -16,7 +16,8 @@
 * :mod:`.errors`: :class:`ConfigError`, for what a user wrote wrong;
 * :mod:`.kpi` (control KPIs, Table 2), :mod:`.completeness` (every step in the bag), :mod:`.alarms`
   (authority alarms in the bag), :mod:`.authenticated` (the bag read through the producers' keys),
-  :mod:`.figures` (the case-study figure), :mod:`.inprocess` (the loop's ROS-free logic in one process).
+  :mod:`.figures` (the case-study figure), :mod:`.inprocess` (the loop's ROS-free logic in one process),
+  :mod:`.tracking` (the open- vs closed-loop tracking experiment's d50 errors and figure).
 
 The CLI (``sfc_cli``: ``sfc run``, ``sfc sweep``, ``sfc analyze``) parses arguments, builds
 requests, calls this API and maps verdicts to exit codes; case study 2's tasks call it directly.
