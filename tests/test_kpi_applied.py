@@ -70,10 +70,12 @@ def test_the_controllers_run_has_no_warning_and_old_bags_have_no_held_flag():
 
 @pytest.mark.slow
 def test_sfc_run_exits_3_on_held_steps_unless_allowed(tmp_path, ros_domain):
-    """A lockstep timeout shorter than the MPC's answers: every control step is a hold; sfc run says
-    so and exits 3, with --allow-holds 0 (the bag is incomplete by design: --allow-incomplete)."""
+    """A lockstep timeout shorter than the MPC's answers (1 ms; Ipopt, which never solves that fast):
+    the control steps are holds; sfc run says so and exits 3, with --allow-holds 0 (the bag is
+    incomplete by design: --allow-incomplete)."""
     env = dict(os.environ, PYTHONPATH=os.path.join(ROOT, "sfc_cli") + os.pathsep + os.environ.get("PYTHONPATH", ""))
     base = [sys.executable, "-m", "sfc_cli", "run", "--model", "nn", "--steps", "6", "--lockstep-timeout", "0.001",
+            "--mpc-solver", "ipopt",
             "--allow-incomplete", "--quiet", "--domain-id", str(ros_domain)]
     p = subprocess.run(base + ["--out", str(tmp_path / "strict")], env=env, capture_output=True, text=True,
                        timeout=300)
