@@ -99,8 +99,9 @@ def resolve_sequence(kind: str, ref: dict, config=None):
     return np.array(u0), np.array(cost), iters, mpc
 
 
-def case_study_1(solver: str = None) -> dict:
-    """Case study 1 in process with mpc.yaml (``solver`` replacing its solver when given)."""
+def case_study_1(solver: str = None, tol: float = None) -> dict:
+    """Case study 1 in process with mpc.yaml (``solver`` / Ipopt's ``tol`` and ``acceptable_tol``
+    replacing its values when given)."""
     import re
     import tempfile
 
@@ -113,10 +114,13 @@ def case_study_1(solver: str = None) -> dict:
     if solver:
         text, n = re.subn(r"^(\s*solver:)\s*\S+", rf"\g<1> {solver}", text, flags=re.M)
         assert n == 1, "mpc.yaml: no solver"
+    if tol:
+        text, n = re.subn(r"^(\s*(acceptable_)?tol:)\s*\S+", rf"\g<1> {tol:.1e}", text, flags=re.M)
+        assert n == 2, "mpc.yaml: no tol / acceptable_tol"
     with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
         f.write(text)
     try:
-        run = run_inprocess(load_scenario("case_study_1"), "cqr", params_files={"sfc_mpc_node": f.name})
+        run = run_inprocess(load_scenario("case_study_1"), "cqr", params_files={"mpc": f.name})
     finally:
         os.unlink(f.name)
     d = run.diagnostics

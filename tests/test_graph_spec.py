@@ -75,3 +75,14 @@ def test_the_estimator_and_the_mpc_wait_for_the_readers_of_their_outputs():
     assert bare.node("mpc").parameters["startup_min_diagnostics_subscribers"] == 0
     ol = closed_loop_graph(scenario, "nn", open_loop=True)
     assert "startup_min_setpoint_subscribers" not in ol.node("open_loop").parameters
+
+
+def test_params_files_of_an_unknown_role_are_refused():
+    """A misspelt role (here the node name in place of the role) would silently run the shipped
+    parameter file: refused, naming the roles there are."""
+    import pytest as _pytest
+
+    from sfc_contract.graph import closed_loop_graph
+    from sfc_contract.scenario import load_scenario
+    with _pytest.raises(ValueError, match=r"unknown roles \['sfc_mpc_node'\]"):
+        closed_loop_graph(load_scenario("case_study_1"), "cqr", params_files={"sfc_mpc_node": "x.yaml"})

@@ -166,6 +166,9 @@ def closed_loop_graph(scenario: Scenario, model_kind: str, *, model_path: str = 
         raise FileNotFoundError(f"surrogate artifact {model_path} not found "
                                 f"(sfc train {model_kind} ... or --model-path / model_path)")
     files = dict(params_files or {})
+    unknown = sorted(set(files) - set(NODE_TABLE))
+    if unknown:      # a misspelt role would silently run the shipped file
+        raise ValueError(f"params_files: unknown roles {unknown}; known: {sorted(NODE_TABLE)}")
     controller = "open_loop" if open_loop else "mpc"
     listeners = [r for r, on in (("recorder", record), ("bridge", live)) if on]
     plant = dict(scenario.plant_parameters(), **plant_startup_gate(listeners),
