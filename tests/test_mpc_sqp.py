@@ -68,15 +68,16 @@ def test_compiled_kernels_equal_the_numpy_ones(artifacts, kind):
     T = sq.T
     direct = rng.normal(size=(sq.n_branches, 7, 6))
     outs = []
-    for fwd, hes in ((K.forward, K.hessian), (K.forward_np, K.hessian_np)):
-        bufs = [np.zeros_like(b) for b in (sq._Y, sq._S, sq._Dh, sq._Jy, sq._S1, sq._S2, sq._PHI, sq._SQ)]
+    padded = np.zeros((sq.n_branches, 6, T.nh, sq.nv))
+    for fwd, hes, dh in ((K.forward, K.hessian, sq._Dh), (K.forward_np, K.hessian_np, padded)):
+        bufs = [np.zeros_like(b) for b in (sq._Y, sq._S, dh, sq._Jy, sq._S1, sq._S2, sq._PHI, sq._SQ)]
         assert fwd(z, p[:24].reshape(4, 6).copy(), p[24:36].reshape(3, 4).copy(), float(p[36]), sq.u_lo,
                    sq.u_rng, T.A, T.c, T.act, T.W, T.bo, T.sq_n, T.sq_out, T.sq_kappa, T.sq_e2, T.sq_C, T.spec_of,
-                   T.width, sq.Ay, sq.Au, True, *bufs)
+                   T.width, sq._doff, sq.Ay, sq.Au, True, *bufs)
         Y, S, Dh, Jy, S1, S2, PHI, SQ = bufs
         H = np.zeros((sq.n_branches, sq.nv, sq.nv))
         hes(direct, np.full(sq.n_branches, 3.0), 4, T.W, T.sq_n, T.sq_out, T.sq_kappa, T.sq_C, T.spec_of, T.width,
-            sq.Ay, S, Dh, Jy, S2, PHI, SQ, S1, H)
+            sq._doff, sq.Ay, S, Dh, Jy, S2, PHI, SQ, S1, H)
         outs.append((Y, S, H))
     for a, b in zip(*outs):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12 * max(1.0, np.max(np.abs(b))))

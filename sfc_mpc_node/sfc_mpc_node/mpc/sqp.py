@@ -112,7 +112,13 @@ class SqpMpc:
         nh = T.nh
         self._Y = np.zeros((nb, N + 1, N_Y))
         self._S = np.zeros((nb, N + 1, N_Y, self.nv))
-        self._Dh = np.zeros((nb, N, nh, self.nv))
+        # dh/dv: packed blocks (b, j) of the spec's units x 3 (j+1) unknowns for the compiled kernels,
+        # padded (nb, N, nh, 3N) for the numpy ones
+        nw = T.width[T.spec_of]
+        self._doff = np.zeros((nb, N), dtype=np.int64)
+        self._doff[:, 1:] = np.cumsum(nw * 3 * (np.arange(N) + 1), axis=1)[:, :-1]
+        total = int(np.max(self._doff[:, -1] + nw[:, -1] * 3 * N))
+        self._Dh = np.zeros((nb, total)) if K.COMPILED else np.zeros((nb, N, nh, self.nv))
         self._Jy = np.zeros((nb, N, N_Y, nh))
         self._S1 = np.zeros((nb, N, nh))
         self._S2 = np.zeros((nb, N, nh))
@@ -202,7 +208,8 @@ class SqpMpc:
         yh = np.ascontiguousarray(p[_P_Y].reshape(LAG, N_Y))
         uh = np.ascontiguousarray(p[_P_U].reshape(LAG - 1, N_U))
         return bool(K.forward(z, yh, uh, float(p[_P_W]), self.u_lo, self.u_rng, T.A, T.c, T.act, T.W, T.bo,
-                              T.sq_n, T.sq_out, T.sq_kappa, T.sq_e2, T.sq_C, T.spec_of, T.width, self.Ay, self.Au, sens,
+                              T.sq_n, T.sq_out, T.sq_kappa, T.sq_e2, T.sq_C, T.spec_of, T.width, self._doff, self.Ay,
+                              self.Au, sens,
                               self._Y, self._S, self._Dh, self._Jy, self._S1, self._S2, self._PHI, self._SQ))
 
     def _weights(self, p):
@@ -269,8 +276,8 @@ class SqpMpc:
         direct = gy.copy()
         direct[:, 1:, I_D90] += lam / EPS_SCALE_M
         T = self.T
-        K.hessian(direct, hd50, I_D50, T.W, T.sq_n, T.sq_out, T.sq_kappa, T.sq_C, T.spec_of, T.width, self.Ay, S,
-                  self._Dh, self._Jy, self._S2, self._PHI, self._SQ, self._S1, self._Hloc)
+        K.hessian(direct, hd50, I_D50, T.W, T.sq_n, T.sq_out, T.sq_kappa, T.sq_C, T.spec_of, T.width, self._doff,
+                  self.Ay, S, self._Dh, self._Jy, self._S2, self._PHI, self._SQ, self._S1, self._Hloc)
         Hloc = self._Hloc + self._move_hessian(R * wb)
         H = np.bincount(self._h_flat, weights=Hloc.ravel(), minlength=self.n * self.n).reshape(self.n, self.n)
         return g, Jc.reshape(nb * N, self.n), H

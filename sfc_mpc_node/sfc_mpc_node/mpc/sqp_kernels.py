@@ -50,7 +50,7 @@ def activation_np(h, act, s, s1, s2):
 
 
 def forward_np(z, yh, uh, w, u_lo, u_rng, A, c, act, W, bo, sq_n, sq_out, sq_kappa, sq_e2, sq_C, spec_of,
-               width, Ay, Au, sens, Y, S, Dh, Jy, S1, S2, PHI, SQ):
+               width, doff, Ay, Au, sens, Y, S, Dh, Jy, S1, S2, PHI, SQ):
     """Rollout of every branch for the scaled plan z (nb, N, 3); Y (nb, N+1, 6) gets y_0 (measured)
     .. y_N.  With ``sens``: S (nb, N+1, 6, 3N) dy_j/dv_b, Dh (nb, N, nh, 3N) dh_j/dv_b, Jy (nb, N,
     6, nh) dy_{j+1}/dh_j, S1 / S2 (nb, N, nh) s'(h_j) / s''(h_j), PHI (nb, N, nh+1) phi_j, SQ (nb, N, 6) the
@@ -120,8 +120,8 @@ def forward_np(z, yh, uh, w, u_lo, u_rng, A, c, act, W, bo, sq_n, sq_out, sq_kap
     return True
 
 
-def hessian_np(direct, Hdirect_d50, i_d50, W, sq_n, sq_out, sq_kappa, sq_C, spec_of, width, Ay, S, Dh, Jy, S2,
-               PHI, SQ, S1, H):
+def hessian_np(direct, Hdirect_d50, i_d50, W, sq_n, sq_out, sq_kappa, sq_C, spec_of, width, doff, Ay, S, Dh, Jy,
+               S2, PHI, SQ, S1, H):
     """The reduced Hessian of the Lagrangian per branch, H (nb, 3N, 3N), without the move terms:
     sum_j Dh_j' [d^2 (mu_{j+1}' y_{j+1}) / dh^2] Dh_j + the curvature of the objective in y
     (``Hdirect_d50`` (nb,): the weight of S_j[d50]' S_j[d50], the tracking term).  ``direct``
@@ -177,8 +177,10 @@ def hessian_np(direct, Hdirect_d50, i_d50, W, sq_n, sq_out, sq_kappa, sq_C, spec
 # accumulates its upper triangle only
 # ------------------------------------------------------------------------------------------------
 def forward_loops(z, yh, uh, w, u_lo, u_rng, A, c, act, W, bo, sq_n, sq_out, sq_kappa, sq_e2, sq_C, spec_of,
-                  width, Ay, Au, sens, Y, S, Dh, Jy, S1, S2, PHI, SQ):
-    """:func:`forward_np` as loops (the same arguments and results)."""
+                  width, doff, Ay, Au, sens, Y, S, Dh, Jy, S1, S2, PHI, SQ):
+    """:func:`forward_np` as loops (the same arguments and results), but Dh packed: (nb, total), the
+    block of (b, j) at ``doff[b, j]``, its spec's units x the 3 (j+1) unknowns it depends on (CQR:
+    0.45 MB instead of 1.15 MB padded, so that it stays in the core's cache)."""
     nb, N = z.shape[0], z.shape[1]
     nh = A.shape[1]
     X = np.empty(40)
@@ -248,7 +250,7 @@ def forward_loops(z, yh, uh, w, u_lo, u_rng, A, c, act, W, bo, sq_n, sq_out, sq_
             if not sens:
                 continue
             cols = 3 * (j + 1)
-            D = Dh[b, j]
+            D = Dh[b, doff[b, j]:doff[b, j] + nw * cols].reshape(nw, cols)
             for u in range(nw):
                 for v in range(cols):
                     D[u, v] = 0.0
@@ -298,9 +300,10 @@ def forward_loops(z, yh, uh, w, u_lo, u_rng, A, c, act, W, bo, sq_n, sq_out, sq_
     return True
 
 
-def hessian_loops(direct, Hdirect_d50, i_d50, W, sq_n, sq_out, sq_kappa, sq_C, spec_of, width, Ay, S, Dh, Jy, S2,
-                  PHI, SQ, S1, H):
-    """:func:`hessian_np` as loops (the same arguments and results)."""
+def hessian_loops(direct, Hdirect_d50, i_d50, W, sq_n, sq_out, sq_kappa, sq_C, spec_of, width, doff, Ay, S, Dh, Jy,
+                  S2, PHI, SQ, S1, H):
+    """:func:`hessian_np` as loops (the same arguments and results; Dh packed as
+    :func:`forward_loops` writes it)."""
     nb, N = spec_of.shape[0], spec_of.shape[1]
     nh = W.shape[2]
     nv = S.shape[3]
@@ -311,6 +314,8 @@ def hessian_loops(direct, Hdirect_d50, i_d50, W, sq_n, sq_out, sq_kappa, sq_C, s
     T = np.empty((nh, nv))
     Cphi = np.empty(nh)
     gs = np.empty(nh)
+    Dt = np.empty((nv, nh))
+    Dtw = np.empty((nv, nh))
     for b in range(nb):
         Hb = H[b]
         for r in range(nv):
@@ -343,16 +348,19 @@ def hessian_loops(direct, Hdirect_d50, i_d50, W, sq_n, sq_out, sq_kappa, sq_C, s
                     wu += W[sp, o, u] * mu[o]
                 nu[k, u] = a
                 wk[u] = wu * S2[b, k, u]
-            D = Dh[b, k]
-            # diagonal part: Hb += D' diag(wk) D on the first cols unknowns (upper triangle)
-            for u in range(nw):
-                wu = wk[u]
-                if wu != 0.0:
-                    for r in range(cols):
-                        a = wu * D[u, r]
-                        if a != 0.0:
-                            for q in range(r, cols):
-                                Hb[r, q] += a * D[u, q]
+            D = Dh[b, doff[b, k]:doff[b, k] + nw * cols].reshape(nw, cols)
+            # diagonal part: Hb += D' diag(wk) D on the first cols unknowns (upper triangle), as
+            # dot products over the units of D transposed (contiguous, no store per product)
+            for r in range(cols):
+                for u in range(nw):
+                    Dt[r, u] = D[u, r]
+                    Dtw[r, u] = wk[u] * D[u, r]
+            for r in range(cols):
+                for q in range(r, cols):
+                    acc = 0.0
+                    for u in range(nw):
+                        acc += Dtw[r, u] * Dt[q, u]
+                    Hb[r, q] += acc
             # the square-root terms (BLL branches): a dense block in h
             for t in range(sq_n[sp]):
                 rr = SQ[b, k, t]
