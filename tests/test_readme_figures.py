@@ -82,7 +82,9 @@ def test_results_file_rows_say_where_each_figure_comes_from():
         if r["source"].startswith("seeded"):
             assert re.search(r"(README\.md|docs/[a-z_0-9]+\.md) at [0-9a-f]{7}", r["source"]), r
         else:
-            assert r["source"].startswith("sfc bench") and r["module"] and float(r["load_avg"]) >= 0, r
+            # sfc bench, or one benchmark module run directly (python -m <module> ...)
+            assert (r["source"].startswith("sfc bench") or r["source"].startswith(f"python -m {r['module']}")) \
+                and r["module"] and float(r["load_avg"]) >= 0, r
     shown = {f for rows_ in render.TABLES.values() for _, figures, _ in rows_ for f in figures}
     shown |= {f for _, cells in render.GRIDS.values() for row in cells for c in row for f in render.FIGURE.findall(c)}
     assert shown <= {r["figure"] for r in rows}
