@@ -3,14 +3,18 @@ another, a veth pair between them, DDS over UDP only (sfc_cli.two_hosts, `sfc ru
 
 Case study 1 across the link gives the applied setpoints of one host, bit for bit, without loss and
 at 30 % packet loss both ways (the shipped Fast DDS profile: no missed step); the namespaces, the
-veth pair and the loss rules are gone at the end, also when the body fails. Needs root (CI runs as
-root); elsewhere every test here skips and says why. The figures (steps per 10 s with and without
-loss, the outage's held steps) are benchmarks: sfc_cli/bench_two_hosts.py.
+veth pair and the loss rules are gone at the end, also when the body fails. Faults are scheduled
+at the plant's steps (sfc_cli.two_hosts_run): one at or after the run's last step is refused
+before any node starts, one the run ends before it has happened in full rejects the run. The
+namespaces need root (CI runs as root); elsewhere those tests skip and say why, the parsing and
+the refusals run anyway. The figures (steps per 10 s with and without loss, the outage's held
+steps) are benchmarks: sfc_cli/bench_two_hosts.py.
 """
 from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -21,11 +25,14 @@ from conftest import ROOT
 from support.nodes import scenario_file
 
 from sfc_cli import two_hosts
+from sfc_cli.two_hosts_run import parse_faults
 from sfc_contract.paths import bringup_file
+from sfc_contract.scenario import load_scenario
+from sfc_experiments import Exit, judge
 
 SFC = os.path.join(ROOT, "bin", "sfc")
 WHY = two_hosts.unavailable()
-pytestmark = pytest.mark.skipif(bool(WHY), reason=f"two hosts: {WHY}")
+needs_root = pytest.mark.skipif(bool(WHY), reason=f"two hosts: {WHY}")
 
 STEPS, SWITCH, SEED = 12, 4, 3
 
@@ -85,6 +92,7 @@ def one_host(tmp_path_factory):
     return out, kpis
 
 
+@needs_root
 def test_namespaces_veth_loss_rules_and_teardown():
     with two_hosts.TwoHosts(profile="") as hosts:
         names = two_hosts.list_namespaces()
@@ -128,6 +136,7 @@ def test_namespaces_veth_loss_rules_and_teardown():
     assert made["a"] not in left and made["b"] not in left
 
 
+@needs_root
 def test_stale_namespace_sweep():
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
@@ -145,6 +154,7 @@ def test_stale_namespace_sweep():
             subprocess.run(["ip", "netns", "delete", ns], capture_output=True)
 
 
+@needs_root
 @pytest.mark.parametrize("discovery", two_hosts.DISCOVERY)
 def test_lockstep_loop_across_the_link_each_node_in_its_namespace(ros_domain, discovery):
     """plant (A) -> estimator, responder (B) -> plant: every step answered across the veth, each
@@ -196,6 +206,7 @@ def test_lockstep_loop_across_the_link_each_node_in_its_namespace(ros_domain, di
         assert "XMLPARSER" not in node.output(), node.tail()
 
 
+@needs_root
 def test_case_study_across_two_hosts_gives_the_applied_setpoints_of_one(tmp_path, ros_domain, one_host):
     ref, ref_kpis = one_host
     out = str(tmp_path / "two_hosts")
@@ -210,6 +221,7 @@ def test_case_study_across_two_hosts_gives_the_applied_setpoints_of_one(tmp_path
     assert not [ns for ns in left if ns.split("-")[1] == str(os.getpid())]
 
 
+@needs_root
 @pytest.mark.skipif(not two_hosts.loss_tool(), reason="packet loss needs nftables or iptables "
                                                        "(apt-get install nftables)")
 def test_thirty_percent_loss_both_ways_misses_no_step(tmp_path, ros_domain, one_host):
@@ -236,12 +248,85 @@ def test_rtps_ports_follow_the_well_known_formula():
 def test_fault_options_need_two_hosts(tmp_path):
     proc = subprocess.run([SFC, "run", "--loss", "10", "--out", str(tmp_path / "x")],
                           capture_output=True, text=True, timeout=120)
-    assert proc.returncode != 0 and "--two-hosts" in proc.stderr
+    assert proc.returncode == Exit.CONFIG and "--two-hosts" in proc.stderr, proc.stderr
     proc = subprocess.run([SFC, "run", "--two-hosts", "--link-down", "soon", "--out", str(tmp_path / "y")],
                           capture_output=True, text=True, timeout=120)
-    assert proc.returncode != 0 and "AT_S:DURATION_S" in proc.stderr
+    assert proc.returncode == Exit.CONFIG and "STEP:DURATION_S" in proc.stderr, proc.stderr
+    assert not os.path.lexists(tmp_path / "x") and not os.path.lexists(tmp_path / "y")
 
 
+def test_faults_are_scheduled_at_plant_steps_or_in_wall_seconds_with_their_unit():
+    (down,) = parse_faults(link_down="5:20")
+    assert (down.action, down.at_step, down.at_s, down.duration_s) == ("link_down", 5, None, 20.0)
+    assert down.option == "--link-down 5:20"
+    (down,) = parse_faults(link_down="2.5s:20s")                   # the older schedule, its unit written
+    assert (down.at_step, down.at_s, down.duration_s) == (None, 2.5, 20.0)
+    down, kill = parse_faults(link_down="0:1", kill_side="B:7")
+    assert (kill.action, kill.side, kill.at_step, kill.at_s) == ("kill_side", "b", 7, None)
+    assert parse_faults(kill_side="a:3s")[0].at_s == 3.0 and parse_faults() == ()
+    for link_down, kill_side, form in [("5.5:20", "", "STEP:DURATION_S"), ("soon", "", "STEP:DURATION_S"),
+                                       ("5", "", "STEP:DURATION_S"), ("-1:20", "", "STEP:DURATION_S"),
+                                       ("5:0", "", "DURATION_S > 0"), ("", "c:5", "a:STEP or b:STEP"),
+                                       ("", "b:-1", "a:STEP or b:STEP"), ("", "b", "a:STEP or b:STEP")]:
+        with pytest.raises(ValueError, match=re.escape(form)):
+            parse_faults(link_down, kill_side)
+
+
+def test_a_fault_at_or_after_the_last_step_is_refused_before_any_node_starts(tmp_path):
+    """3 control steps after 4 warm-up samples: the plant publishes steps 0 .. 6 and ends at 6, so
+    a fault at step 6 or later could not happen: exit 2 with the reason, before any namespace or
+    output."""
+    for option in (["--link-down", "6:20"], ["--kill-side", "b:40"]):
+        out = tmp_path / option[0].strip("-")
+        proc = subprocess.run([SFC, "run", "--model", "cqr", "--steps", "3", "--two-hosts", *option,
+                               "--out", str(out)], capture_output=True, text=True, timeout=300)
+        assert proc.returncode == Exit.CONFIG, proc.stdout[-2000:] + proc.stderr[-2000:]
+        step = option[1].split(":")[1 if option[0] == "--kill-side" else 0]
+        assert (f"{option[0]} {option[1]}: step {step} is not a step of this run before its last, 6 "
+                "(4 warm-up + 3 control samples: steps 0 .. 6)") in proc.stderr, proc.stderr
+        assert "the fault could not happen" in proc.stderr and not os.path.lexists(out)
+
+
+def test_a_fault_the_run_did_not_complete_rejects_it_with_exit_3():
+    line = "--link-down 8:600: the link was still down when the run ended at step 10, 2.1 s into its 600 s"
+    v = judge({}, unfinished_faults=(line,))
+    assert not v.accepted and v.exit_code == Exit.REJECTED
+    assert v.reason == f"1 fault(s) asked for did not happen in full: {line}"
+    assert v.to_dict()["unfinished_faults"] == [line] and judge({}).to_dict()["unfinished_faults"] == []
+    assert judge({}, allow_holds=True, allow_incomplete=True, unfinished_faults=(line,)).exit_code == Exit.REJECTED
+    lost = judge(controller_lost="plant: lost", unfinished_faults=(line,))
+    assert [c for c, _ in lost.reasons] == [Exit.CONTROLLER_LOST, Exit.REJECTED]
+
+
+@needs_root
+def test_faults_the_run_ends_before_are_errors_the_run_reports(tmp_path, ros_domain):
+    """The link down at step 5 for 600 s and host B killed 600 s after step 0, in a run whose last
+    step is 9 (4 warm-up + 6 control steps, the plant waiting 1 s per step): the run ends with the
+    link still down and host B alive; it says so for each, and its verdict rejects it (exit 3)
+    although holds and an incomplete bag are allowed. The step watcher on host A saw the steps."""
+    out = str(tmp_path / "cut_short")
+    proc, kpis = sfc_run(out, ros_domain, "--two-hosts", "--link-down", "5:600", "--kill-side", "b:600s",
+                         "--lockstep-timeout", "1", "--allow-holds", "--allow-incomplete", steps=6, check=False)
+    said = proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert proc.returncode == Exit.REJECTED or discovery_lag_alarm_only(proc), said
+    at = re.search(r"two hosts: link down at step (\d+)", proc.stdout)
+    assert at and 5 <= int(at.group(1)) < 9, said
+    assert "link up again" not in proc.stdout and "killed host" not in proc.stdout, said
+    down = re.search(r"fault not completed: --link-down 5:600: the link was still down when the run ended at "
+                     r"step (\d+), [\d.]+ s into its 600 s", proc.stderr)
+    assert down and int(at.group(1)) <= int(down.group(1)) <= 9, said
+    assert re.search(r"fault not completed: --kill-side b:600s: host B \(estimator, controller\) never killed: "
+                     r"the run ended at step \d+, before 600 s after step 0", proc.stderr), said
+    unfinished = kpis["verdict"]["unfinished_faults"]
+    assert len(unfinished) == 2 and unfinished[0].startswith("--link-down 5:600: "), unfinished
+    assert any(r.startswith("2 fault(s) asked for did not happen in full: --link-down 5:600: ")
+               for r in kpis["verdict"]["reasons"]), kpis["verdict"]
+    assert kpis["applied_hold_steps"] >= 1                  # the plant held through the outage
+    left = [ns for ns in two_hosts.list_namespaces() if ns.split("-")[1] == str(os.getpid())]
+    assert not left, left
+
+
+@needs_root
 @pytest.mark.slow
 def test_full_case_study_1_across_two_hosts_equals_one_host(tmp_path, ros_domain):
     one, two = str(tmp_path / "one"), str(tmp_path / "two")
@@ -250,40 +335,56 @@ def test_full_case_study_1_across_two_hosts_equals_one_host(tmp_path, ros_domain
     assert series(two, "/sfc/plant/applied_setpoint", APPLIED) == series(one, "/sfc/plant/applied_setpoint", APPLIED)
 
 
+@needs_root
 @pytest.mark.slow
 def test_link_down_20s_holds_then_resumes_and_loses_nothing(tmp_path, ros_domain):
     """The link down for 20 s mid-run: the plant holds (misses counted, the steps marked held),
-    the loop resumes once the link is back (the MPC commands again, no fallback), and the bag
-    misses nothing: every step's outlet, NARX state and applied setpoint, a controller setpoint
-    for every step but the held ones (the 30 s participant lease of the profile keeps both
-    sides matched, so what was sent meanwhile arrives afterwards)."""
+    the loop resumes once the link is back (the MPC commands again, no fallback applied), and the
+    bag misses nothing: every step's outlet, NARX state and applied setpoint, a controller
+    setpoint for every step but the held ones (the 30 s participant lease of the profile keeps
+    both sides matched, so what was sent meanwhile arrives afterwards). The outage is scheduled at
+    the plant's step 5, so it happens in full however fast the machine solves (in wall seconds
+    after step 0, 60 quick steps once ended before the link came back); the run says it did.
+
+    Seen since the outage completes: the MPC may answer the state of the outage's last held step,
+    which crosses the link when it is back, with a fallback (the estimator marks that state
+    invalid: "applied inputs (or feed) unknown for steps <the held step before>"); the plant has
+    moved on and refuses it as stale. The KPIs count it (every answer after the warm-up does), so
+    the test asserts that every fallback answers a held step, never one the plant applied."""
     out = str(tmp_path / "down")
     proc, kpis = sfc_run(out, ros_domain, "--two-hosts", "--link-down", "5:20", "--allow-holds", steps=60,
                          switch=35)
-    assert "link down at" in proc.stdout and "link up again at" in proc.stdout
+    down = re.search(r"two hosts: link down at step (\d+)", proc.stdout)
+    assert down and int(down.group(1)) >= 5 and "link up again at step" in proc.stdout, proc.stdout[-2000:]
+    assert kpis["verdict"]["accepted"] is True and kpis["verdict"]["unfinished_faults"] == [], kpis["verdict"]
     assert kpis["complete"] is True and kpis["missing"] == {}, kpis
     applied = series(out, "/sfc/plant/applied_setpoint", APPLIED)
     held = [r[0] for r in applied if r[-1]]
+    assert held and held[0] >= int(down.group(1)), (held, down.group(0))
     misses = int(node_logs(out)["plant.log"].split("(misses ")[1].split(",")[0])
     assert held and len(held) == misses == kpis["applied_hold_steps"], (held, misses)
     assert held == list(range(held[0], held[0] + len(held))), "the held steps are the outage's, in a row"
     after = [r for r in applied if r[0] > held[-1]]
     assert after and all(r[4] == "mpc" and not r[-1] for r in after), "the loop resumed"
-    assert kpis["fallbacks"] == 0
+    diagnostics = series(out, "/sfc/mpc/diagnostics", ("step", "fallback"))
+    warmup = load_scenario("case_study_1").warmup_steps           # answers the KPIs do not count
+    fallbacks = [k for k, fallback in diagnostics if fallback and k >= warmup]
+    assert len(fallbacks) == kpis["fallbacks"] and set(fallbacks) <= set(held), (fallbacks, held)
     steps = [s for (s,) in series(out, "/sfc/estimator/narx_state", ("step",))]
     assert {r[0] for r in applied} <= set(steps), "a NARX state for every step, held ones included"
 
 
+@needs_root
 @pytest.mark.slow
 def test_host_b_killed_the_plant_says_so_and_ends_with_exit_4(tmp_path, ros_domain):
-    """Host B's processes (estimator, MPC) SIGKILLed mid-run: the plant holds, then, its controller
+    """Host B's processes (estimator, MPC) SIGKILLed at the plant's step 5: the plant holds, then, its controller
     gone from /sfc/setpoint for controller_lost_timeout_s after the DDS lease, says so and ends
     with exit code 4; sfc run says the same and ends with 5; the recorder's bag is finalised."""
     out = str(tmp_path / "kill_b")
     proc, _ = sfc_run(out, ros_domain, "--two-hosts", "--kill-side", "b:5", "--allow-holds", steps=150,
                       switch=35, check=False)
     assert proc.returncode == 5, proc.stdout[-2000:] + proc.stderr[-2000:]
-    assert "killed host B" in proc.stdout
+    assert re.search(r"killed host B \(estimator, controller\) at step \d+", proc.stdout), proc.stdout[-2000:]
     assert "controller 'sfc_mpc_node' lost" in proc.stderr and "exit code 4" in proc.stderr
     from sfc_bags.reader import open_bag
 
@@ -292,6 +393,7 @@ def test_host_b_killed_the_plant_says_so_and_ends_with_exit_4(tmp_path, ros_doma
     assert open_bag(out).message_count > 0
 
 
+@needs_root
 @pytest.mark.slow
 def test_host_a_killed_host_b_sees_the_plant_leave(ros_domain):
     """Host A's processes (the plant) SIGKILLed: host B's graph loses the plant once its DDS

@@ -18,13 +18,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import os
 import sys
 from typing import Optional
 
 from sfc_bags.reader import BagError
-from sfc_cli import two_hosts
+from sfc_cli import two_hosts_run
 from sfc_contract.outputs import OutputError
 from sfc_contract.scenario import DEFAULT_SCENARIO, Scenario
 from sfc_experiments import ConfigError, Exit, RunRequest, RunResult, model_kinds, run_experiment, scenario_of
@@ -37,44 +38,31 @@ EXPECTED = (ConfigError, OSError, RuntimeError, TimeoutError, BagError)
 OUTPUT_FAILED = (OutputError, BagError)
 
 
-class TwoHostNetwork:
-    """``--two-hosts`` as the API's network (sfc_experiments.request.Network): the nodes in two
-    network namespaces (sfc_cli.two_hosts.TwoHosts) and the fault plan ticking with the run."""
-
-    def __init__(self, args, plan: "two_hosts.FaultPlan"):
-        self.hosts = two_hosts.TwoHosts(profile=args.dds_profile, discovery=args.discovery)
-        self.plan = plan
-        try:
-            plan.start(self.hosts)
-        except BaseException:
-            self.hosts.close()
-            raise
-
-    def placement(self, role: str) -> dict:
-        return self.hosts.placement(role)
-
-    def remote(self, node) -> bool:
-        return self.hosts.remote(node)
-
-    def tick(self, end_node) -> None:
-        self.plan.tick(self.hosts, end_node)
-
-    def close(self) -> None:
-        self.hosts.close()
+def faults_from_args(args) -> tuple:
+    """The faults of ``--link-down`` / ``--kill-side`` (sfc_experiments.request.Fault, at plant
+    steps: sfc_cli.two_hosts_run); ConfigError for a fault option without --two-hosts, one that
+    does not parse, or a loss outside 0 .. 100 %."""
+    loss = float(getattr(args, "loss", 0.0) or 0.0)
+    link_down, kill_side = getattr(args, "link_down", ""), getattr(args, "kill_side", "")
+    if not getattr(args, "two_hosts", False):
+        if loss or link_down or kill_side:
+            raise ConfigError("--loss, --link-down and --kill-side need --two-hosts")
+        return ()
+    if not 0.0 <= loss < 100.0:
+        raise ConfigError(f"--loss {loss:g}: a share of the packets in % (0 <= P < 100)")
+    try:
+        return two_hosts_run.parse_faults(link_down, kill_side)
+    except ValueError as exc:            # names the option and the forms it takes
+        raise ConfigError(str(exc)) from None
 
 
 def network_from_args(args):
-    """The API's network factory for ``--two-hosts`` (None without it); ConfigError for a fault
-    option without --two-hosts or one that does not parse."""
+    """The API's network factory for ``--two-hosts`` (None without it): each run opens its own
+    namespaces and applies its request's faults afresh (a sweep's runs each get them)."""
     if not getattr(args, "two_hosts", False):
-        if getattr(args, "loss", 0.0) or getattr(args, "link_down", "") or getattr(args, "kill_side", ""):
-            raise ConfigError("--loss, --link-down and --kill-side need --two-hosts")
         return None
-    try:
-        plan = two_hosts.FaultPlan(args.loss, args.link_down, args.kill_side)
-    except ValueError as exc:            # FaultPlan names the option and the form it takes
-        raise ConfigError(str(exc)) from None
-    return lambda: TwoHostNetwork(args, plan)
+    return functools.partial(two_hosts_run.TwoHostNetwork, loss_pct=float(args.loss), profile=args.dds_profile,
+                             discovery=args.discovery)
 
 
 def request_from_args(args, **changes) -> RunRequest:
@@ -89,7 +77,8 @@ def request_from_args(args, **changes) -> RunRequest:
         live_address=getattr(args, "live_address", "127.0.0.1"), open_loop=getattr(args, "open_loop", False),
         domain_id=int(getattr(args, "domain_id", 91)), timeout_s=float(getattr(args, "timeout", 1800.0)),
         quiet=getattr(args, "quiet", False), allow_holds=getattr(args, "allow_holds", False),
-        allow_incomplete=getattr(args, "allow_incomplete", False), network=network_from_args(args))
+        allow_incomplete=getattr(args, "allow_incomplete", False), faults=faults_from_args(args),
+        network=network_from_args(args))
     values.update(changes)
     return RunRequest(**values)
 
@@ -140,7 +129,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--open-loop", action="store_true",
                         help="open_loop_node instead of mpc_node: the MPC problem solved once over the run, the "
                              "plan applied blindly (the paper's open loop)")
-    two_hosts.add_arguments(parser)
+    two_hosts_run.add_arguments(parser)
     parser.add_argument("--quiet", action="store_true")
 
 
@@ -155,6 +144,8 @@ def no_record_summary(result: RunResult) -> str:
 def report(prog: str, result: RunResult, as_json: bool = False) -> int:
     """Print what ``sfc run`` prints of a result; its exit code (the verdict's)."""
     v = result.verdict
+    for line in v.unfinished_faults:       # a fault the run ended before: exit 3 whatever else it gave
+        print(f"{prog}: fault not completed: {line}", file=sys.stderr)
     if v.controller_lost:
         print(f"{prog}: {v.controller_lost}", file=sys.stderr)
         return int(v.exit_code)
@@ -174,7 +165,8 @@ def report(prog: str, result: RunResult, as_json: bool = False) -> int:
         [format_kpis(result.request.model, result.kpis)] + check.table_lines()))
     print(f"bag: {result.bag}")
     for code, text in v.reasons:            # what the plant applied: the controller's only, ...
-        if code == Exit.REJECTED and not text.startswith("incomplete"):
+        if code == Exit.REJECTED and not text.startswith("incomplete") and \
+                not any(line in text for line in v.unfinished_faults):
             print(f"{prog}: WARNING: {text}", file=sys.stderr)
     for line in result.alarms.lines():
         print(f"{prog}: {line}", file=sys.stderr)

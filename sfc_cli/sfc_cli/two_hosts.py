@@ -13,7 +13,8 @@ them in their own process, so that signals and exit codes are the node's.
 Faults across the link (:class:`TwoHosts`): the link down and up again (both ends of the veth),
 packet loss both ways (an nftables ``numgen random`` drop rule on each side's output to the veth,
 or iptables' ``statistic`` match where nft is missing; the kernel has no netem), and killing one
-side's processes (the test and the benchmark do it through the graph's processes).
+side's processes (the test and the benchmark do it through the graph's processes). ``sfc run
+--two-hosts``'s options, and its faults scheduled at the plant's steps: :mod:`sfc_cli.two_hosts_run`.
 
 It needs root (CAP_NET_ADMIN): :func:`unavailable` says why not, else ''. Every namespace is named
 ``sfc2h-<pid>-<random>-{a,b}``; :meth:`TwoHosts.close` deletes both (the veth pair goes with them),
@@ -25,7 +26,6 @@ with ``FASTDDS_DEFAULT_PROFILES_FILE`` unless told otherwise (``profile=""``: Fa
 """
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import re
@@ -334,111 +334,3 @@ def _probe_node_gone(domain: int, node: str, timeout: float) -> float:
     finally:
         probe.destroy_node()
         rclpy.shutdown(context=context)
-
-
-class FaultPlan:
-    """Faults of ``sfc run --two-hosts`` at wall times after the plant's step 0 (its 'step 0 at t='
-    line): packet loss from the start, the link down at ``down_at_s`` for ``down_s``, one side's
-    processes killed."""
-
-    def __init__(self, loss_pct: float = 0.0, link_down: str = "", kill_side: str = ""):
-        self.loss_pct = float(loss_pct)
-        self.kill = None
-        if kill_side:
-            side, _, at = kill_side.partition(":")
-            try:
-                self.kill = (side.lower(), float(at))
-            except ValueError:
-                self.kill = None
-            if self.kill is None or self.kill[0] not in ("a", "b") or self.kill[1] < 0:
-                raise ValueError(f"--kill-side {kill_side!r}: a:AT_S or b:AT_S (wall seconds after the "
-                                 "plant's step 0)")
-        self.down_at_s = self.down_s = None
-        if link_down:
-            try:
-                at, dur = (float(x) for x in link_down.split(":"))
-            except ValueError:
-                raise ValueError(f"--link-down {link_down!r}: AT_S:DURATION_S (wall seconds after the "
-                                 "plant's step 0)") from None
-            if at < 0 or dur <= 0:
-                raise ValueError(f"--link-down {link_down!r}: AT_S >= 0 and DURATION_S > 0")
-            self.down_at_s, self.down_s = at, dur
-        self._state = "before"
-        self._ready_at: Optional[float] = None
-
-    def start(self, hosts: TwoHosts) -> None:
-        if self.loss_pct:
-            hosts.set_loss(self.loss_pct)
-
-    def tick(self, hosts: TwoHosts, plant) -> None:
-        """Apply what is due; times count from the plant's step 0 (its 'step 0 at t=' log line,
-        once the graph is matched)."""
-        if self._ready_at is None:
-            if "step 0 at t=" not in plant.output():
-                return
-            self._ready_at = time.monotonic()
-        since_plant_s = time.monotonic() - self._ready_at
-        if self.kill is not None and since_plant_s >= self.kill[1]:
-            side = self.kill[0]
-            pids = hosts.kill_side(side)
-            self.kill = None
-            print(f"  two hosts: killed {SIDE_NAMES[side]} at {since_plant_s:.1f} s ({len(pids)} processes)",
-                  flush=True)
-        if self.down_at_s is None:
-            return
-        if self._state == "before" and since_plant_s >= self.down_at_s:
-            hosts.link(False)
-            self._state = "down"
-            print(f"  two hosts: link down at {since_plant_s:.1f} s for {self.down_s:g} s", flush=True)
-        elif self._state == "down" and since_plant_s >= self.down_at_s + self.down_s:
-            hosts.link(True)
-            self._state = "after"
-            print(f"  two hosts: link up again at {since_plant_s:.1f} s", flush=True)
-
-
-def add_arguments(parser) -> None:
-    """``sfc run``'s two-host options."""
-    parser.add_argument("--two-hosts", action="store_true",
-                        help="plant + recorder in one network namespace, estimator + controller in another, "
-                             "joined by a veth pair; DDS over UDP only (needs root; docs/deployment.md)")
-    parser.add_argument("--loss", type=float, default=0.0,
-                        help="with --two-hosts: drop this %% of the packets both ways across the link")
-    parser.add_argument("--link-down", default="", metavar="AT_S:DURATION_S",
-                        help="with --two-hosts: take the link down AT_S wall seconds after the plant's step 0, "
-                             "for DURATION_S")
-    parser.add_argument("--kill-side", default="", metavar="SIDE:AT_S",
-                        help="with --two-hosts: SIGKILL every process of side a (plant, recorder) or b "
-                             "(estimator, controller) AT_S wall seconds after the plant's step 0")
-    parser.add_argument("--discovery", choices=DISCOVERY, default="subnet",
-                        help="with --two-hosts: subnet (multicast announcements on the link) or static "
-                             "(ROS_STATIC_PEERS: unicast to the other side's address only)")
-    parser.add_argument("--dds-profile", default=None,
-                        help="with --two-hosts: Fast DDS XML profile for both sides (default "
-                             f"sfc_bringup/config/{PROFILE_FILE}; '' = Fast DDS's defaults)")
-
-
-def open_from_args(args):
-    """(TwoHosts, FaultPlan) for ``sfc run --two-hosts``, or (None, None) without it. A fault
-    option without --two-hosts is a ValueError."""
-    if not getattr(args, "two_hosts", False):
-        if getattr(args, "loss", 0.0) or getattr(args, "link_down", "") or getattr(args, "kill_side", ""):
-            raise ValueError("--loss, --link-down and --kill-side need --two-hosts")
-        return None, None
-    plan = FaultPlan(args.loss, args.link_down, args.kill_side)
-    hosts = TwoHosts(profile=args.dds_profile, discovery=args.discovery)
-    try:
-        plan.start(hosts)
-    except BaseException:
-        hosts.close()
-        raise
-    return hosts, plan
-
-
-@contextlib.contextmanager
-def closing(hosts: Optional[TwoHosts]):
-    """``with closing(hosts_or_None):`` deletes the namespaces at the end (no-op for None)."""
-    try:
-        yield hosts
-    finally:
-        if hosts is not None:
-            hosts.close()

@@ -14,6 +14,12 @@ mapping sets one, the controller runs with ``deadline_s`` 0 (:data:`NO_DEADLINE_
 set by the graph specification, sfc_contract.graph, so that ``ros2 launch`` runs the same); a
 deadline the scenario sets and an answer passes is an item of the verdict.
 
+Faults across the nodes' network (``RunRequest.faults``: ``sfc run --two-hosts --link-down`` /
+``--kill-side``, applied by the request's network) are scheduled at plant steps. One that cannot
+happen is an error, never silence: scheduled at or after the run's last step, a ConfigError before
+any node starts (:func:`check_faults`); not happened in full when the run ended (the network's
+``unfinished()``), an item of the verdict.
+
 Raises :class:`~sfc_experiments.errors.ConfigError` for a request that cannot give a run (before
 any node starts), sfc_contract.outputs.OutputError / sfc_bags.reader.BagError for an output or a
 bag that cannot be written or read, RuntimeError / TimeoutError for a run that did not finish.
@@ -32,7 +38,8 @@ from .errors import ConfigError
 from .request import RunRequest, RunResult
 from .verdict import judge
 
-__all__ = ["NO_DEADLINE_S", "check_request", "model_kinds", "mpc_solvers", "run_experiment", "scenario_of"]
+__all__ = ["NO_DEADLINE_S", "check_faults", "check_request", "model_kinds", "mpc_solvers", "run_experiment",
+           "scenario_of"]
 #: what the plant prints when its controller was gone (sfc_plant.lockstep: "... lost: ...")
 CONTROLLER_LOST_MARK = " lost: "
 
@@ -82,7 +89,9 @@ def check_request(request: RunRequest, scenario: Optional[Scenario] = None) -> N
     any node starts: a model kind that does not exist, a ROS_DOMAIN_ID outside 0..232, a model
     path that is missing or holds another kind's artifact (random bytes made the MPC die and the
     run wait 120 s for it), an MPC solver the node does not know, an open loop longer than its
-    planner takes, a bag directory that exists (with no bag: only a non-directory in the way)."""
+    planner takes, a bag directory that exists (with no bag: only a non-directory in the way), a
+    fault without a network to apply it or one scheduled at or after the run's last step (it
+    could not happen: :func:`check_faults`)."""
     scenario = scenario or scenario_of(request)
     if request.model not in model_kinds():
         raise ConfigError(f"--model {request.model!r}: one of {', '.join(model_kinds())}")
@@ -107,10 +116,29 @@ def check_request(request: RunRequest, scenario: Optional[Scenario] = None) -> N
         if scenario.control_steps > MAX_PLAN_STEPS:
             raise ConfigError(f"--open-loop plans all {scenario.control_steps} control steps at once: at most "
                               f"{MAX_PLAN_STEPS}")
+    check_faults(request, scenario)
     out = request.out
     if request.runner == "graph" and out and os.path.lexists(out) and (request.record or not os.path.isdir(out)):
         what = "a directory" if os.path.isdir(out) else "a file"
         raise ConfigError(f"--out {out}: exists ({what}); choose another --out")
+
+
+def check_faults(request: RunRequest, scenario: Scenario) -> None:
+    """ConfigError for a fault of the request that cannot happen: without a network (the graph
+    runner's, ``sfc run --two-hosts``) nothing applies it, and the plant publishes the samples of
+    steps 0 .. ``scenario.max_steps`` and ends at the last one, so a fault at that step or after
+    it never happens (or, at the last step, happens to a run that is over)."""
+    if not request.faults:
+        return
+    if request.runner != "graph" or request.network is None:
+        raise ConfigError(f"{request.faults[0].option}: a fault needs the nodes' network (--two-hosts)")
+    last = scenario.max_steps
+    for fault in request.faults:
+        if fault.at_step is not None and not 0 <= fault.at_step < last:
+            raise ConfigError(
+                f"{fault.option}: step {fault.at_step} is not a step of this run before its last, {last} "
+                f"({scenario.warmup_steps} warm-up + {scenario.control_steps} control samples: steps 0 .. {last}): "
+                "the fault could not happen")
 
 
 def requested_solver(spec) -> str:
@@ -181,10 +209,13 @@ def _run_graph(request: RunRequest, scenario: Scenario) -> RunResult:
     spec = graph_spec(request, scenario, out, fresh_key_file(os.path.join(log_dir, "authority.key")), rings)
     solver = requested_solver(spec)
     t0 = time.monotonic()
-    network = request.network() if request.network is not None else None
+    network = request.network(request) if request.network is not None else None
+    unfinished: tuple = ()
     try:
         with Graph(request.domain_id, log_dir) as graph:
             codes = _drive(graph, spec, network, request, t0, log_dir)
+        if network is not None:             # a fault the run ended before it happened in full
+            unfinished = tuple(network.unfinished())
     finally:
         if network is not None:
             network.close()
@@ -192,11 +223,12 @@ def _run_graph(request: RunRequest, scenario: Scenario) -> RunResult:
     # the bag is read through every producer's key (sfc_experiments.authenticated): its forged
     # samples (a rogue's, kept as evidence) count in no KPI; the open-loop node signs nothing
     keyring = "" if request.open_loop else rings["recorder"]
-    result = RunResult(request=request, scenario=scenario, verdict=judge(), bag=out if request.record else "",
-                       logs=log_dir, wall_s=wall, exit_codes=codes, keyring=keyring, requested_solver=solver)
+    result = RunResult(request=request, scenario=scenario, verdict=judge(unfinished_faults=unfinished),
+                       bag=out if request.record else "", logs=log_dir, wall_s=wall, exit_codes=codes,
+                       keyring=keyring, requested_solver=solver)
     lost = _controller_lost(graph, spec, codes)
     if lost:
-        result.verdict = judge(controller_lost=f"plant: {lost}; logs in {log_dir}")
+        result.verdict = judge(controller_lost=f"plant: {lost}; logs in {log_dir}", unfinished_faults=unfinished)
         return result
     if codes.get(spec.end_role) != 0:
         raise RuntimeError(f"{spec.end_role} exited with {codes.get(spec.end_role)}; logs in {log_dir}")
@@ -218,7 +250,7 @@ def _run_graph(request: RunRequest, scenario: Scenario) -> RunResult:
         kpis["wall_s"] = wall
         result.kpis = kpis
     result.verdict = judge(result.kpis, result.completeness, result.alarms, allow_holds=request.allow_holds,
-                           allow_incomplete=request.allow_incomplete)
+                           allow_incomplete=request.allow_incomplete, unfinished_faults=unfinished)
     return result
 
 

@@ -28,7 +28,8 @@ MEANING: Dict[Exit, str] = {
     Exit.CONFIG: "what was asked for cannot give a run (a ConfigError: an option, a scenario, a model "
                  "file, an output that exists), or the output / bag cannot be written or read",
     Exit.REJECTED: "a run finished but its verdict rejects it: its bag misses steps, the plant held "
-                   "steps or applied flows from another source, an MPC deadline passed",
+                   "steps or applied flows from another source, an MPC deadline passed, a fault asked for "
+                   "did not happen in full",
     Exit.ALARM: "an authority alarm during a run (a rogue publisher, forged or replayed samples)",
     Exit.CONTROLLER_LOST: "the plant ended a run: its controller was gone longer than "
                           "controller_lost_timeout_s",

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Callable, Dict, Optional, Protocol, Union
+from typing import Any, Callable, Dict, Optional, Protocol, Tuple, Union
 
 from sfc_contract.scenario import DEFAULT_SCENARIO, Scenario
 
@@ -13,17 +13,52 @@ from .verdict import Verdict
 RUNNERS = ("graph", "inprocess")
 
 
+#: what a fault does (Fault.action)
+FAULT_ACTIONS = ("link_down", "kill_side")
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A fault the request's network applies during the run (``sfc run --two-hosts --link-down``,
+    ``--kill-side``): when the plant publishes its sample of step ``at_step`` (steps count from 0,
+    warm-up included), or -- the older form -- ``at_s`` wall seconds after the plant's step 0.
+    ``link_down``: the link between the hosts down for ``duration_s`` wall seconds, then up again;
+    ``kill_side``: every process of ``side`` ("a": plant, recorder; "b": estimator, controller)
+    SIGKILLed. ``option``: how it was asked for (``--link-down 5:20``), for the messages.
+
+    A fault that cannot happen is an error, never silence: one scheduled at or after the run's
+    last step is a ConfigError before any node starts (sfc_experiments.api.check_request); one the
+    run ended before it had happened in full is an item of the verdict (``unfinished_faults``)."""
+
+    action: str
+    option: str
+    at_step: Optional[int] = None
+    at_s: Optional[float] = None
+    duration_s: float = 0.0
+    side: str = ""
+
+    def __post_init__(self):
+        if self.action not in FAULT_ACTIONS:
+            raise ValueError(f"Fault.action {self.action!r}: one of {FAULT_ACTIONS}")
+        if (self.at_step is None) == (self.at_s is None):
+            raise ValueError(f"{self.option}: a fault is at a plant step or at wall seconds, one of the two")
+
+
 class Network(Protocol):
     """Where the graph's nodes run when not all on this host (``sfc run --two-hosts``:
-    sfc_cli.two_hosts): the API starts each node with ``placement(role)``, ignores the death of a
-    node for which ``remote(node)`` is true, calls ``tick(end_node)`` while the run goes on and
-    ``close()`` at its end."""
+    sfc_cli.two_hosts.TwoHostNetwork), opened by ``RunRequest.network(request)``: the API starts
+    each node with ``placement(role)``, ignores the death of a node for which ``remote(node)`` is
+    true, calls ``tick(end_node)`` while the run goes on (the network applies the request's
+    ``faults`` as they fall due), asks ``unfinished()`` once the run is over -- one line per fault
+    of the request that did not happen in full -- and calls ``close()`` at the end."""
 
     def placement(self, role: str) -> Dict[str, Any]: ...
 
     def remote(self, node) -> bool: ...
 
     def tick(self, end_node) -> None: ...
+
+    def unfinished(self) -> Tuple[str, ...]: ...
 
     def close(self) -> None: ...
 
@@ -54,7 +89,8 @@ class RunRequest:
     quiet: bool = False                     # no progress lines
     allow_holds: bool = False               # the verdict accepts held steps (lockstep misses)
     allow_incomplete: bool = False          # KPIs from a bag missing steps (marked), not a rejection
-    network: Optional[Callable[[], Network]] = None   # opens the nodes' network (two hosts); None = this host
+    network: Optional[Callable[["RunRequest"], Network]] = None   # opens its network (two hosts); None: this host
+    faults: Tuple[Fault, ...] = ()          # what the network does during the run (needs ``network``)
     artifact: Any = None                    # inprocess: an already loaded SurrogateArtifact
 
     def __post_init__(self):

@@ -13,6 +13,10 @@ Items, each with its exit code (:mod:`sfc_experiments.exits`):
 * ``deadline_passed_steps``: MPC answers that were fallbacks because the scenario's wall-clock
   ``deadline_s`` passed (exit 3: the result then depends on the machine's load; in lockstep there
   is no deadline unless the scenario sets one);
+* ``unfinished_faults``: a fault the request asked for (``sfc run --two-hosts --link-down`` /
+  ``--kill-side``, :class:`~sfc_experiments.request.Fault`) that the run ended before it had
+  happened in full -- the link never went down, or was still down, or the side was never killed
+  (exit 3: the run is not the experiment asked for);
 * ``fallbacks`` / ``solver_fallbacks``: counted and shown, not a rejection by themselves (the
   paper's KPIs count fallback steps like any other).
 
@@ -40,6 +44,7 @@ class Verdict:
     deadline_passed_steps: int = 0
     fallbacks: int = 0
     solver_fallbacks: int = 0
+    unfinished_faults: Tuple[str, ...] = ()   # one line per fault the run did not complete
     allow_holds: bool = False
     allow_incomplete: bool = False
     reasons: Tuple[Tuple[Exit, str], ...] = field(default=())
@@ -67,7 +72,7 @@ class Verdict:
                 "held_steps": self.held_steps, "foreign_steps": self.foreign_steps,
                 "unauthenticated_steps": self.unauthenticated_steps,
                 "deadline_passed_steps": self.deadline_passed_steps, "fallbacks": self.fallbacks,
-                "solver_fallbacks": self.solver_fallbacks}
+                "solver_fallbacks": self.solver_fallbacks, "unfinished_faults": list(self.unfinished_faults)}
 
 
 def _reasons(v: Verdict) -> List[Tuple[Exit, str]]:
@@ -76,6 +81,10 @@ def _reasons(v: Verdict) -> List[Tuple[Exit, str]]:
         out.append((Exit.CONTROLLER_LOST, f"controller lost ({v.controller_lost})"))
     if v.alarms:
         out.append((Exit.ALARM, f"authority alarm ({len(v.alarms)} status(es) in ERROR)"))
+    # first of the rejections: a fault cut short by the run's end explains the holds and gaps after it
+    if v.unfinished_faults:
+        out.append((Exit.REJECTED, f"{len(v.unfinished_faults)} fault(s) asked for did not happen in full: "
+                                   + "; ".join(v.unfinished_faults)))
     if v.complete is False and not v.allow_incomplete:
         out.append((Exit.REJECTED, f"incomplete bag ({len(v.missing_lines)} kind(s) of message missing steps)"))
     if v.foreign_steps:
@@ -100,10 +109,11 @@ def _share(value) -> float:
 
 
 def judge(kpis: Optional[dict] = None, completeness=None, alarms=None, controller_lost: str = "",
-          allow_holds: bool = False, allow_incomplete: bool = False) -> Verdict:
+          allow_holds: bool = False, allow_incomplete: bool = False, unfinished_faults=()) -> Verdict:
     """The verdict of one run from its KPIs (sfc_experiments.kpi), the completeness check of its
-    bag (None without a bag), its alarm summary (sfc_experiments.alarms.AlarmSummary or None) and
-    the plant's controller-lost line ('' when it did not end the run so)."""
+    bag (None without a bag), its alarm summary (sfc_experiments.alarms.AlarmSummary or None),
+    the plant's controller-lost line ('' when it did not end the run so) and the lines of the
+    request's faults that did not happen in full (its network's ``unfinished()``)."""
     k = kpis or {}
     v = Verdict(complete=None if completeness is None else bool(completeness.complete),
                 missing_lines=tuple(completeness.lines()) if completeness is not None else (),
@@ -115,5 +125,5 @@ def judge(kpis: Optional[dict] = None, completeness=None, alarms=None, controlle
                 unauthenticated_steps=int(k.get("unauthenticated_input_steps", 0) or 0),
                 deadline_passed_steps=int(k.get("deadline_passed_steps", 0) or 0),
                 fallbacks=int(k.get("fallbacks", 0) or 0), solver_fallbacks=int(k.get("solver_fallbacks", 0) or 0),
-                allow_holds=allow_holds, allow_incomplete=allow_incomplete)
+                unfinished_faults=tuple(unfinished_faults), allow_holds=allow_holds, allow_incomplete=allow_incomplete)
     return Verdict(**{**v.__dict__, "reasons": tuple(_reasons(v))})
