@@ -1,7 +1,8 @@
 """`sfc sweep`: case study 1 in closed loop for several surrogates; the paper's Table 2 side by side.
 
 Each model runs the same scenario (same plant seed, same steady start, same w_cryst step) through the
-real node graph, recorded to its own bag under --out-dir; the KPIs come from the bags. Every run
+real node graph, recorded to its own bag under --out-dir; the KPIs come from the bags. With
+``--seeds`` every model runs once per plant seed and Table 2 gives the median [min, max] over them. Every run
 has its verdict (sfc_experiments.verdict, the one ``sfc run`` exits with): the table marks a
 rejected run ("verdict REJECTED", and under the table "<MODEL>: rejected: <reason>"), and the
 sweep's exit code is the most serious of its runs' (sfc_experiments.exits), after writing the table.
@@ -18,7 +19,7 @@ from sfc_cli.run import EXPECTED, add_arguments, fail, request_from_args
 from sfc_experiments import ConfigError, model_kinds, run_experiment, scenario_of
 from sfc_experiments.api import default_out
 from sfc_experiments.exits import worst
-from sfc_experiments.kpi import format_table2
+from sfc_experiments.kpi import format_table2, format_table2_seeds
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -39,32 +40,44 @@ def main(argv: list[str] | None = None) -> int:
                         help="the paper's open- vs closed-loop experiment (use with --scenario tracking): the first "
                              "of --models in open and in closed loop, d50 tracking errors and tracking.png")
     parser.add_argument("--seeds", type=int, nargs="+", default=None,
-                        help="with --compare-open-loop: plant seeds, both loops each (default: the scenario's)")
+                        help="plant seeds: each model (with --compare-open-loop: both loops) once per seed, Table 2 "
+                             "as median [min, max] over them (default: the scenario's seed)")
     args = parser.parse_args(argv)
     try:
         base = request_from_args(args)
         scenario = scenario_of(base)
     except ConfigError as exc:
         return fail("sfc sweep", exc)
+    if args.seeds is not None and base.seed is not None:
+        return fail("sfc sweep", ConfigError("--seed and --seeds: give one of them"))
     out_dir = args.out_dir or default_out("cs1" if scenario.name == "case_study_1" else scenario.name)
     os.makedirs(out_dir, exist_ok=True)
     if args.compare_open_loop:
         from sfc_cli.tracking import compare
 
         return compare(base, scenario, out_dir, args.seeds, args.models[0])
-    results, verdicts = {}, {}
-    for model in args.models:
-        request = dataclasses.replace(base, model=model, model_path="", out=os.path.join(out_dir, model))
-        changes = ", ".join(f"{c.w_cryst:g} after {c.after_control_steps}" for c in scenario.w_cryst_schedule)
-        print(f"{scenario.name}, {model.upper()}: {scenario.control_steps} steps, w_cryst {scenario.w_cryst:g}"
-              f"{' -> ' + changes if changes else ''}; seed {scenario.seed}; bag {request.out}", flush=True)
-        try:
-            run = run_experiment(request)
-        except EXPECTED as exc:
-            return fail(f"sfc sweep: {model}", exc)
-        results[model] = dict(run.kpis, wall_s=run.wall_s)
-        verdicts[model] = run.verdict
-        print(f"  done in {run.wall_s:.0f} s wall; {run.verdict.label()}", flush=True)
+    seeds = list(dict.fromkeys(args.seeds)) if args.seeds else [None]
+    by_seed, verdicts_by = {}, {}
+    changes = ", ".join(f"{c.w_cryst:g} after {c.after_control_steps}" for c in scenario.w_cryst_schedule)
+    for seed in seeds:
+        for model in args.models:
+            name = model if seed is None else f"{model}_seed{seed}"
+            request = dataclasses.replace(base, model=model, model_path="", out=os.path.join(out_dir, name),
+                                          seed=seed if seed is not None else base.seed)
+            print(f"{scenario.name}, {model.upper()}: {scenario.control_steps} steps, w_cryst {scenario.w_cryst:g}"
+                  f"{' -> ' + changes if changes else ''}; seed {scenario.seed if seed is None else seed}; "
+                  f"bag {request.out}", flush=True)
+            try:
+                run = run_experiment(request)
+            except EXPECTED as exc:
+                return fail(f"sfc sweep: {name}", exc)
+            by_seed.setdefault(seed, {})[model] = dict(run.kpis, wall_s=run.wall_s)
+            verdicts_by[(seed, model)] = run.verdict
+            print(f"  done in {run.wall_s:.0f} s wall; {run.verdict.label()}", flush=True)
+    if seeds != [None]:
+        return _seeds_table(out_dir, by_seed, verdicts_by)
+    results = by_seed[None]
+    verdicts = {m: verdicts_by[(None, m)] for m in results}
     table = format_table2(results, verdicts)
     print()
     print(table)
@@ -76,4 +89,23 @@ def main(argv: list[str] | None = None) -> int:
     rejected = {m: v for m, v in verdicts.items() if not v.accepted}
     for model, verdict in rejected.items():
         print(f"sfc sweep: {model}: {verdict.label()} (exit {int(verdict.exit_code)})", file=sys.stderr)
+    return int(worst(v.exit_code for v in verdicts.values()))
+
+
+def _seeds_table(out_dir: str, by_seed: dict, verdicts: dict) -> int:
+    """Table 2 over the seeds (median [min, max]), written beside the bags; the exit code is the
+    most serious verdict of all the runs."""
+    table = format_table2_seeds(by_seed, verdicts)
+    print()
+    print(table)
+    with open(os.path.join(out_dir, "table2_seeds.txt"), "w") as fh:
+        fh.write(table + "\n")
+    with open(os.path.join(out_dir, "table2_seeds.json"), "w") as fh:
+        json.dump({str(s): {m: dict(k, verdict=verdicts[(s, m)].to_dict()) for m, k in runs.items()}
+                   for s, runs in by_seed.items()}, fh, indent=2)
+    print(f"\nbags and table: {out_dir}")
+    for (seed, model), verdict in verdicts.items():
+        if not verdict.accepted:
+            print(f"sfc sweep: {model}, seed {seed}: {verdict.label()} (exit {int(verdict.exit_code)})",
+                  file=sys.stderr)
     return int(worst(v.exit_code for v in verdicts.values()))

@@ -344,6 +344,46 @@ def format_table2(results: dict[str, dict], verdicts: Optional[dict] = None) -> 
     return "\n".join(lines)
 
 
+def format_table2_seeds(by_seed: dict[int, dict[str, dict]], verdicts: Optional[dict] = None) -> str:
+    """Table 2 over several plant seeds: ``by_seed``: seed -> model -> kpis; each cell the median
+    [min, max] over the seeds (the paper's one run beside it). ``verdicts``: (seed, model) ->
+    Verdict: a model's verdict row says how many of its runs were rejected, and every rejected run
+    is named under the table."""
+    import numpy as np
+    seeds = list(by_seed)
+    models = list(dict.fromkeys(m for s in seeds for m in by_seed[s]))
+    verdicts = dict(verdicts or {})
+    width = 26
+    head = f"{'case study 1, ' + str(len(seeds)) + ' seeds':<{width}}" + "".join(
+        f"{m.upper() + ' ours: median [min, max]':>38}{m.upper() + ' paper':>12}" for m in models)
+    lines = [head, "-" * len(head), f"{'seeds':<{width}}" + "".join(
+        f"{' '.join(map(str, seeds)):>38}{'-':>12}" for _ in models)]
+    if verdicts:
+        cells = []
+        for m in models:
+            bad = [s for s in seeds if (s, m) in verdicts and not verdicts[(s, m)].accepted]
+            cells.append(f"{'accepted' if not bad else f'{len(bad)} REJECTED':>38}{'-':>12}")
+        lines.append(f"{'verdict':<{width}}" + "".join(cells))
+    rows = ROWS + (("fallback setpoints", "fallbacks", "count"), ("solver fallbacks", "solver_fallbacks", "count"))
+    for label, key, kind in rows:
+        row = f"{label:<{width}}"
+        for m in models:
+            vals = [by_seed[s][m].get(key) for s in seeds if m in by_seed[s]]
+            vals = [float(v) for v in vals if v is not None and not (isinstance(v, float) and math.isnan(v))]
+            if not vals:
+                cell = "-"
+            else:
+                fmt = (lambda v: str(int(round(v)))) if kind == "count" else (lambda v: _fmt(v, kind))
+                cell = f"{fmt(float(np.median(vals)))} [{fmt(min(vals))}, {fmt(max(vals))}]"
+            paper = PAPER_TABLE2.get(m, {}).get(key)
+            row += f"{cell:>38}{_fmt(paper, kind) if paper is not None else '-':>12}"
+        lines.append(row)
+    lines.append("stage cost: ours = -1e5 d50[m] - 1e3 mdot_PM[kg/s] + 1e2 mdot_TM[kg/s] (SI weights); "
+                 "the paper's is scaled differently")
+    lines += [f"{m.upper()}, seed {s}: {v.label()}" for (s, m), v in verdicts.items() if not v.accepted]
+    return "\n".join(lines)
+
+
 def _count(value) -> str:
     return "-" if value is None else str(int(value))
 
