@@ -1,14 +1,18 @@
 """The live view and a recorded bag as an operator sees them: the shipped layout in the real app
 (Lichtblick's web build, the open-source continuation of Foxglove Studio) in headless Chromium.
 
-One case-study run (the graph `sfc run --live` starts, recording) feeds both tests: the app
+One case-study run (the graph `sfc run --live` starts, recording, with the command key and the
+producers' key rings `sfc run` provisions: command authority and input authentication on) feeds
+both tests: the app
 connects to the bridge with the shipped layout, the plant starts, the app follows the run; then
 it plays the run's bag from a URL
 (served with HTTP Range support: tests/support/rangeserver.py) to its end. Each asserts from the
 page's text that every plot shows values (its legend carries the latest value of each series),
 that no panel is left waiting ("Waiting for next message", "Waiting for ... messages", "No
-data"), and that the app raised no error alert. The screenshots and the page texts stay in the
-test's output folder (`<tmp>/screens/live.png`, `bag.png` and `.txt`; the path is printed).
+data"), that the diagnostics show authentication on (no "authentication OFF", the estimator's and
+the MPC's input authentication ok), and that the app raised no error alert. The screenshots and
+the page texts stay in the test's output folder (`<tmp>/screens/live.png`, `bag.png` and `.txt`;
+the path is printed).
 
 Needs the app (shared/lichtblick-web/lichtblick-web.tgz in the folder beside the checkout) and Chromium
 (Debian: apt-get install chromium); skipped with the reason where either is missing.
@@ -34,6 +38,13 @@ STEPS = int(os.environ.get("SFC_BROWSER_STEPS", "100"))     # control steps of t
 PLANT_SETTLE_S = 45.0
 WAITING = re.compile(r"Waiting for next message|Waiting for .{0,80}? messages|No data", re.S)
 NUMBER = re.compile(r"^-?\d+(\.\d+)?(e[-+]?\d+)?$")
+#: the roles sfc run provisions key rings for (sfc_experiments.api: the recorder's holds every
+#: producer's key, to read the bag through)
+AUTH_ROLES = ("plant", "estimator", "mpc", "recorder")
+#: what the diagnostics panel shows of a node whose input authentication or command authority is off
+AUTH_OFF = re.compile(r"authentication OFF|command authority OFF")
+#: the consumers whose input authentication the diagnostics panel must show as on and clean
+AUTH_ON_NODES = ("sfc_estimator", "sfc_mpc_node")
 
 pytestmark = [
     pytest.mark.skipif(not APP_TGZ.is_file(), reason=f"the Lichtblick web app is not there ({APP_TGZ})"),
@@ -70,6 +81,9 @@ def missing_values(text: str, doc: dict) -> list:
 
 def problems(text: str, doc: dict, browser: Browser) -> list:
     out = [f"waiting panel: {m.group(0)!r}" for m in WAITING.finditer(text)]
+    out += [f"authentication off: {m.group(0)!r}" for m in AUTH_OFF.finditer(text)]
+    out += [f"{node}: its input authentication not shown as ok" for node in AUTH_ON_NODES
+            if not re.search(rf"{node}: input authentication\s+input authentication ok", text)]
     out += [f"no value: {m}" for m in missing_values(text, doc)]
     out += [f"error alert: {a.text[:300]}" for a in browser.alerts if a.level == "error"]
     return out
@@ -112,12 +126,15 @@ def screens(tmp_path_factory):
 @pytest.fixture(scope="module")
 def live_run(tmp_path_factory):
     """Case study 1's graph as `sfc run --live` starts it (sfc_contract.graph: bridge, recorder
-    in sim time, estimator, MPC, plant, command authority on), except that the plant -- which
+    in sim time, estimator, MPC, plant; command authority and input authentication on: the
+    command key and the producers' key rings provisioned per run as sfc_experiments does,
+    sfc_contract.loop_auth.provision_keyrings), except that the plant -- which
     starts step 0 -- is started by the test once the app is connected (``start_plant()``): the
     app then sees the run from its first sample on a loaded machine too. The bridge keeps serving
     after the plant's last step until the module's tests are done."""
     from sfc_contract.authority import fresh_key_file
     from sfc_contract.graph import closed_loop_graph
+    from sfc_contract.loop_auth import provision_keyrings
     from sfc_contract.scenario import load_scenario
     from sfc_foxglove.process import start_bridge
     from sfc_ros.launcher import Graph, allocate_domain, release_domain
@@ -125,9 +142,15 @@ def live_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("live_run")
     domain = allocate_domain()
     scenario = load_scenario("case_study_1").with_overrides(control_steps=STEPS)
+    keys = tmp / "keys"
+    keys.mkdir(mode=0o700)
+    rings = provision_keyrings(str(keys), roles=AUTH_ROLES)
     spec = closed_loop_graph(scenario, "cqr", output_dir=str(tmp / "run"), record=True, live=True,
-                             live_port=0, authority_key_file=fresh_key_file(str(tmp / "authority.key")))
-    state = {"bag": tmp / "run", "plant": None}
+                             live_port=0, authority_key_file=fresh_key_file(str(keys / "authority.key")),
+                             authority_keyrings=rings)
+    for role in ("plant", "estimator", "mpc"):          # each producer and consumer has its ring
+        assert spec.node(role).parameters["authority_keyring_file"] == rings[role], role
+    state = {"bag": tmp / "run", "plant": None, "keyring": rings["recorder"]}
     try:
         with Graph(domain, str(tmp / "logs")) as graph:
             for node in spec.nodes:
