@@ -90,6 +90,10 @@ class Solution:
     stats: dict = field(repr=False, default_factory=dict)
     #: which solver answered: "sqp" (the condensed SQP), "ipopt" (also as the SQP's fallback), ...
     solver_used: str = ""
+    #: the condensed SQP's multipliers of the soft d90 rows (nb, N) and its active flow bounds
+    #: (+1 upper, -1 lower, per unknown): its warm start for the next solve (None from Ipopt)
+    sqp_lam: Optional[np.ndarray] = field(repr=False, default=None)
+    sqp_bounds: Optional[np.ndarray] = field(repr=False, default=None)
 
     def parts_s(self) -> Dict[str, float]:
         """Where the solver's wall time went [s]: ``functions`` (the NLP's function and derivative

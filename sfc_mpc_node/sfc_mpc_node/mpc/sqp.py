@@ -379,7 +379,6 @@ class SqpMpc:
         if out is None:
             return self._ipopt_fallback(state, u_prev, plan0, d90_max_m, weights, t0)
         z, lam, bounds, iters, stats = out
-        nb, N = self.n_branches, self.horizon
         self._forward(z, p, sens=False)
         cost, c = self._merit(z, p)
         ypred = self._Y[:, 1:].copy()
@@ -389,11 +388,9 @@ class SqpMpc:
         wall = time.perf_counter() - t0
         sol = Solution(success=True, status=STATUS_CONVERGED, iterations=iters, solve_time_s=wall, cost=cost,
                        u0=q0, u_plan=self.unscale_u(z), y_pred=ypred, eps_m=eps, stage_cost=econ,
-                       x_opt=self._from_plan(z), stats=stats, solver_used=SOLVER_SQP)
-        sol.sqp_lam = lam
-        sol.sqp_bounds = bounds
+                       x_opt=self._from_plan(z), stats=stats, solver_used=SOLVER_SQP, sqp_lam=lam,
+                       sqp_bounds=bounds)
         self._prev = sol
-        del nb, N
         return sol
 
     def _ipopt_fallback(self, state, u_prev, plan0, d90_max_m, weights, t0):
@@ -418,7 +415,7 @@ class SqpMpc:
         v = np.clip(self._from_plan(plan0), 0.0, 1.0)
         lam = np.zeros((nb, N))
         bounds = None
-        if prev is not None and getattr(prev, "sqp_lam", None) is not None:
+        if prev is not None and prev.sqp_lam is not None:
             lam = np.concatenate([prev.sqp_lam[:, 1:], prev.sqp_lam[:, -1:]], axis=1)
             lam = np.minimum(np.maximum(lam, 0.0), pen)
         stats = {"qp_iterations": 0, "convexified_bounds": 0, "convexified_shift": 0, "line_search_cuts": 0,
