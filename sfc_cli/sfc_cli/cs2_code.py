@@ -31,10 +31,13 @@ TRAIN_OPTIONS = {"split_seed": 0, "threads": 1, "steady_state": False}
 #: (the module's top level and that function). "graph" adds the node executables of the graph
 #: specification (their setup.py console scripts) to "run".
 ENTRY_POINTS = {
-    "generate": ("sfc_training.cli:generate_main",),
-    "train": ("sfc_training.cli:train_main",),
-    "run": ("sfc_experiments.inprocess:run_inprocess", "sfc_experiments.kpi:control_kpis"),
-    "graph": ("sfc_cli.run:run_closed_loop", "sfc_experiments.kpi:bag_kpis"),
+    # what the tasks call (sfc_cli.cs2_tasks): the generator, the training function, the
+    # experiment API (and, below it, the runner of each kind)
+    "generate": ("sfc_training.datagen:generate",),
+    "train": ("sfc_training.cli:train_artifact", "sfc_training.cli:load_splits"),
+    "run": ("sfc_experiments.api:run_experiment", "sfc_experiments.inprocess:run_inprocess",
+            "sfc_experiments.kpi:control_kpis"),
+    "graph": ("sfc_experiments.api:run_experiment", "sfc_experiments.kpi:bag_kpis"),
 }
 #: the message definitions the graph's nodes exchange (built into sfc_interfaces, not imported from
 #: the source tree)
@@ -176,17 +179,20 @@ def task_files(entries: Iterable[str], root: Optional[Path] = None) -> List[Path
         if not files:
             raise ValueError(f"entry point {entry}: no module {module} under {root}")
         todo += [(f, None) for f in files[:-1]] + [(files[-1], function or None)]
-    partial: Set[Path] = set()
+    partial: Set[Tuple[Path, str]] = set()     # (module, function) walked: two functions of one module both count
     while todo:
         path, function = todo.pop()
-        if path in seen or (function is not None and path in partial):
+        if path in seen or (function is not None and (path, function) in partial):
             continue
-        (partial if function is not None else seen).add(path)
+        if function is not None:
+            partial.add((path, function))
+        else:
+            seen.add(path)
         tree = _parse(path)
         module = _module_name(path, packages)
         for name in _imported_names(_statements(tree, function), module, path.name == "__init__.py"):
             todo += [(f, None) for f in _module_files(name, packages)]
-    return sorted(seen | partial)
+    return sorted(seen | {p for p, _ in partial})
 
 
 def console_script_module(root: Path, package: str, executable: str) -> str:
