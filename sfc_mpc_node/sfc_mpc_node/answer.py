@@ -1,5 +1,5 @@
 """How the MPC node answers a NARX state (no ROS import): the node and the in-process closed loop
-(sfc_cli.inprocess) both run this.
+(sfc_experiments.inprocess) both run this.
 
 Per state: take the newest of what is queued (a backlog after a stall is skipped, a repeat of the
 state answered last is not answered again), rebuild the :class:`sfc_contract.narx.NarxState`,
