@@ -45,7 +45,8 @@ for _sub in ("sfc_contract", "sfc_ros", "sfc_plant", "sfc_estimator", "sfc_mpc_n
     sys.path.insert(0, os.path.join(ROOT, _sub))
 
 DEFAULT_REF = os.path.join(ROOT, "tests", "support", "mpc_reference.json")
-KINDS = ("nn", "cqr", "bll")
+from sfc_mpc_node.surrogate.artifact import KINDS  # noqa: E402  (after the path set-up)
+
 #: objective -> the reference file's section of its benchmark sequences
 SECTIONS = {"economic": "bench", "tracking": "bench_tracking"}
 N_STATES = 20

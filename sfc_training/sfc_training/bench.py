@@ -18,6 +18,8 @@ import tempfile
 import time
 from typing import List, Tuple
 
+from sfc_mpc_node.surrogate.artifact import KINDS
+
 from .datagen import GenConfig, generate, plan_sizes
 
 
@@ -47,7 +49,7 @@ def run(quick: bool = True) -> List[Tuple[str, float, str]]:
             res.append(("datagen_50k_s", dt, f"s ({ds.n_samples} samples, {cfg.workers} workers)"))
         splits = make_splits(ds)
         note = "s" if not quick else f"s (quick: trained on {len(splits['train'])} samples only)"
-        for kind in ("nn", "cqr", "bll"):
+        for kind in KINDS:
             t0 = time.perf_counter()
             train(kind, splits, seed=0, cfg=TrainConfig())
             res.append((f"train_{kind}_s", time.perf_counter() - t0, note))

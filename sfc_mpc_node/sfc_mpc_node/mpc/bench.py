@@ -46,6 +46,7 @@ from sfc_contract.narx import NarxState, regressor
 from sfc_contract.units import ml_min_to_m3s
 
 from ..surrogate import build_casadi, load_artifact
+from ..surrogate.artifact import KINDS
 from . import build_mpc, codegen
 from .config import MpcConfig
 from .problem import MultiStageMpc
@@ -287,7 +288,7 @@ def bench_kind(kind: str, n_states: int, with_dompc: bool, log=print,
     return res
 
 
-def run(quick: bool = False, kinds=("nn", "cqr", "bll"), log=None,
+def run(quick: bool = False, kinds=KINDS, log=None,
         variants=None) -> List[Tuple[str, float, str]]:
     """``variants``: labels of VARIANTS (None: all of them, none with ``quick``)."""
     log = log or (lambda s: print(s, file=sys.stderr))

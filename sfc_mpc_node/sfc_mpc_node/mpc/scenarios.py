@@ -24,6 +24,7 @@ import numpy as np
 
 from sfc_contract.narx import N_Y, OUTPUT_NAMES
 
+from ..surrogate.artifact import KINDS
 from ..surrogate.casadi_builder import heads, lifted_first_layer
 from .config import MpcConfig
 
@@ -83,8 +84,8 @@ def uncertainty_mask(cfg: MpcConfig) -> ca.DM:
 def scenario_tree(art, cfg: MpcConfig) -> ScenarioTree:
     """The lifted models of every branch from a SurrogateArtifact and the MPC configuration."""
     kind = art.kind
-    if kind not in ("nn", "cqr", "bll"):
-        raise ValueError(f"MultiStageMpc: unknown model kind {kind!r} (nn, cqr, bll)")
+    if kind not in KINDS:
+        raise ValueError(f"MultiStageMpc: unknown model kind {kind!r} ({', '.join(KINDS)})")
     lifts = {name: Lift(*lifted_first_layer(art, name)) for name in art.nets}
     m = ca.SX.sym("m")
     hs = {n: ca.SX.sym("h_" + n, lifts[n].size) for n in lifts}
