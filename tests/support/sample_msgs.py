@@ -54,7 +54,8 @@ def sample(type_name: str, seq: int = 0):
         return _signed(st, k, "sfc_estimator")
     if type_name == "MpcDiagnostics":
         return _signed(m.MpcDiagnostics(header=header, step=k, model_kind="cqr", success=True, fallback=True,
-                                status="Solve_Succeeded", fallback_reason="test", solve_time_s=0.05, iterations=12 + k,
+                                status="Solve_Succeeded", solver_used="sqp", fallback_reason="test", solve_time_s=0.05,
+                                iterations=12 + k,
                                 cost=-4.25, stage_cost=-4.1, n_scenarios=3, horizon=2,
                                 predicted_d90_m=[5.9e-4, 5.8e-4, 5.5e-4, 5.4e-4, 5.0e-4, 4.9e-4],
                                 d90_max_m=6e-4, backoff_m=1e-5, q_pm_m3s=3.3e-7, q_air_m3s=3.3e-7,
