@@ -53,7 +53,7 @@ def test_run_out_an_existing_regular_file_is_exit_2(tmp_path):
 
 def test_run_domain_id_999_is_exit_2(tmp_path):
     p = sfc("run", "--model", "nn", "--domain-id", "999", "--out", str(tmp_path / "bag"), "--steps", "2")
-    assert p.returncode == 2 and "--domain-id 999" in one_line(p) and "0 to 232" in one_line(p)
+    assert p.returncode == 2 and "--domain-id" in one_line(p) and "999" in one_line(p) and "0 .. 232" in one_line(p)
 
 
 def test_simulate_schedule_with_time_1e300_is_exit_2_naming_the_line(tmp_path):

@@ -59,7 +59,7 @@ def test_scenario_plant_parameters_fit_the_node(scenario):
 def test_check_mapping_names_unknown_and_bad_values():
     problems = check_mapping(PlantNodeConfig, {"sample_time": 50.0, "mode": "fast", "seed": 1.5,
                                                "initial_q_tm_m3s": 1.0, "use_sim_time": True})
-    assert problems == ["sample_time: not a parameter of PlantNodeConfig",
+    assert problems == ["sample_time: not a parameter of PlantNodeConfig (did you mean 'sample_time_s'?)",
                         "mode: 'fast' is not one of lockstep, realtime",
                         "seed: expected int, got float (1.5)",
                         "initial_q_tm_m3s: 1.0 outside [8.333333333333333e-07, 1.6666666666666667e-05]"]

@@ -339,7 +339,9 @@ def test_launch_file_refuses_what_launch_cannot_read(ros2_cli, ros_domain, tmp_p
     missing = tmp_path / "no" / "authority.key"
     for args, said in ((["record:=yes"], "'yes'"), (["max_steps:=ten"], "max_steps:='ten'"),
                        (["live_port:=x"], "live_port:='x': an integer"),
-                       ([f"authority_key_file:={missing}"], str(missing))):
+                       ([f"authority_key_file:={missing}"], str(missing)),
+                       # launch keeps an undeclared argument without a word: the launch file refuses it
+                       (["max_step:=3"], "unknown launch argument 'max_step' (did you mean 'max_steps'?)")):
         p = ros2(env, ros_domain, "launch", "sfc_bringup", "sfc_closed_loop.launch.py", *args,
                  "--launch-prefix", capture, timeout=300)
         assert p.returncode != 0 and said in p.stdout + p.stderr, (args, p.stdout[-3000:], p.stderr[-3000:])
@@ -450,6 +452,22 @@ def test_ros2_run_of_every_installed_executable(ros2_cli, tmp_path):
             log.close()
         for domain in domains:
             release_domain(domain)
+
+
+def test_ros2_run_refuses_a_misspelt_parameter(ros2_cli, ros_domain, tmp_path):
+    """``ros2 run sfc_plant plant_node --ros-args -p lockstep_timout_s:=3.0`` (rclpy ignores an
+    undeclared override) and a params file with a misspelt node key: one line naming the nearest
+    parameter or node, exit 2, no traceback."""
+    f = tmp_path / "plant.yaml"
+    f.write_text("sfc_plnt:\n  ros__parameters:\n    seed: 4\n")
+    for args, said in ((["-p", "lockstep_timout_s:=3.0"],
+                        "unknown parameter 'lockstep_timout_s' (did you mean 'lockstep_timeout_s'?)"),
+                       (["--params-file", str(f)],
+                        "node key 'sfc_plnt' applies to no node (did you mean 'sfc_plant'?)")):
+        p = ros2(ros2_cli, ros_domain, "run", "sfc_plant", "plant_node", "--ros-args", *args, timeout=120)
+        lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+        assert p.returncode == 2 and len(lines) == 1 and said in lines[0], (args, p.returncode, p.stderr[-2000:])
+        assert "Traceback" not in p.stdout + p.stderr
 
 
 # --- ros2 interface show -----------------------------------------------------------------------

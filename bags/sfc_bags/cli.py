@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from sfc_contract import argtypes
 from sfc_contract.outputs import OutputError
 
 from .config import COMPRESSION_CHOICES, RecorderConfig
@@ -31,8 +32,10 @@ def record_main(argv=None) -> int:
     ap.add_argument("--compression", choices=COMPRESSION_CHOICES, default=d.compression)
     ap.add_argument("--no-clock", action="store_true",
                     help="do not add /clock when --topics/--regex would not select it")
-    ap.add_argument("--chunk-size", type=int, default=d.chunk_size_bytes, help="chunk size [bytes]")
-    ap.add_argument("--flush-interval", type=float, default=d.flush_interval_s, help="max chunk age [s]")
+    ap.add_argument("--chunk-size", type=argtypes.int_in(1, 2**31 - 1), default=d.chunk_size_bytes,
+                    help="chunk size [bytes]")
+    ap.add_argument("--flush-interval", type=argtypes.positive_float, default=d.flush_interval_s,
+                    help="max chunk age [s]")
     a = ap.parse_args(argv)
     from rclpy.exceptions import ParameterException
     from rclpy.parameter import Parameter
@@ -60,12 +63,12 @@ def replay_main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="sfc replay", description=(
         "Play a bag back onto its original topics (recorded QoS, /clock from the bag)."))
     ap.add_argument("bag", help="bag directory or .mcap file")
-    ap.add_argument("--rate", type=float, default=1.0,
+    ap.add_argument("--rate", type=argtypes.nonneg_float, default=1.0,
                     help="time factor: 1 recorded pace, 10 ten times faster, 0 as fast as possible")
     ap.add_argument("--topics", nargs="*", default=[], help="play only these topics")
-    ap.add_argument("--start", type=float, default=0.0, help="start offset from bag start [s]")
+    ap.add_argument("--start", type=argtypes.nonneg_float, default=0.0, help="start offset from bag start [s]")
     ap.add_argument("--end", type=float, default=-1.0, help="end offset from bag start [s]")
-    ap.add_argument("--wait-subscribers", type=float, default=0.0,
+    ap.add_argument("--wait-subscribers", type=argtypes.nonneg_float, default=0.0,
                     help="wait up to this long for a subscriber on every topic [s]")
     ap.add_argument("--clock-from-log-time", action="store_true",
                     help="publish /clock from log times if the bag has no /clock")

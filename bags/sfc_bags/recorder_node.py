@@ -67,7 +67,7 @@ class RecorderNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__("sfc_recorder", **kwargs)
-        self.config = cfg = declare_config(self, RecorderConfig)
+        self.config = cfg = declare_config(self, RecorderConfig, last=True)
         out = cfg.output_dir or default_output_dir()
         self.only = set(cfg.topics)
         self.regex = cfg.include

@@ -35,7 +35,7 @@ class ReplayNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__("sfc_replay", **kwargs)
-        self.config = cfg = declare_config(self, ReplayConfig)
+        self.config = cfg = declare_config(self, ReplayConfig, last=True)
         bag = cfg.bag
         self.reader = open_bag(bag)
         if self.reader.truncated:

@@ -48,6 +48,7 @@ from launch_ros.actions import Node
 from sfc_contract.authority import create_key_file, load_key
 from sfc_contract.graph import NODE_TABLE, START_ORDER, closed_loop_graph
 from sfc_contract.loop_auth import provision_keyrings
+from sfc_contract.names import unknown_names
 from sfc_contract.scenario import DEFAULT_SCENARIO, load_scenario
 
 #: the roles whose parameter file is a launch argument <role>_params
@@ -147,6 +148,15 @@ class ClosedLoopValues(Action):
     def execute(self, context):
         def arg(name):
             return LaunchConfiguration(name).perform(context)
+
+        # launch keeps an argument it has not declared without a word (a misspelt `max_step:=3`
+        # would run the scenario's 150 steps): refused, with the nearest declared name
+        declared = {name for name, _, _ in ARGUMENTS}
+        unknown = [n for n in context.launch_configurations
+                   if n not in declared and not n.startswith(VALUES.format(""))]
+        if unknown:
+            raise RuntimeError(f"{unknown_names('launch argument', unknown, declared)}; the arguments are "
+                               f"{', '.join(sorted(declared))} (--show-args)")
 
         scenario = load_scenario(arg("scenario")).with_overrides(
             seed=_int("seed", arg("seed"), empty_ok=True),

@@ -81,11 +81,17 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     name, rest = argv[0], argv[1:]
     if name not in SUBCOMMANDS:
-        parser.print_usage(sys.stderr)
-        print(f"sfc: unknown command '{name}' (choose from {', '.join(SUBCOMMANDS)})", file=sys.stderr)
+        import difflib
+
+        near = difflib.get_close_matches(name, list(SUBCOMMANDS), n=1)
+        hint = f" (did you mean '{near[0]}'?)" if near else ""
+        print(f"sfc: unknown command '{name}'{hint}; the commands are {', '.join(SUBCOMMANDS)}", file=sys.stderr)
         return 2                            # sfc_experiments.exits.Exit.CONFIG (not importable yet)
     ensure_source_path()
+    from sfc_cli import argcheck
     from sfc_experiments.exits import Exit
+
+    argcheck.install()                      # every parser of this process: one-line errors
 
     # SIGTERM stops a command like Ctrl-C (KeyboardInterrupt): its temporary outputs are removed
     if signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:

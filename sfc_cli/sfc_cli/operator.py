@@ -22,6 +22,8 @@ import os
 import sys
 import time
 
+from sfc_contract import argtypes
+
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="sfc operator", description=__doc__.splitlines()[0])
@@ -31,9 +33,10 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--key", required=True, help="the operator key file (hex, mode 0600): the plant's "
                    "authority_operator_key_file, or its authority_key_file when that is ''")
     m.add_argument("--operator-id", default="sfc_operator", help="the plant's authority_operator (node name)")
-    m.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0") or 0),
+    m.add_argument("--domain-id", type=argtypes.domain_id, default=int(os.environ.get("ROS_DOMAIN_ID", "0") or 0),
                    help="ROS_DOMAIN_ID of the running graph (default $ROS_DOMAIN_ID)")
-    m.add_argument("--timeout", type=float, default=30.0, help="wall s to wait for the plant and its answer")
+    m.add_argument("--timeout", type=argtypes.positive_float, default=30.0,
+                   help="wall s to wait for the plant and its answer")
     return ap
 
 

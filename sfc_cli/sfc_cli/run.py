@@ -26,6 +26,7 @@ from typing import Optional
 
 from sfc_bags.reader import BagError
 from sfc_cli import two_hosts_run
+from sfc_contract import argtypes
 from sfc_contract.outputs import OutputError
 from sfc_contract.scenario import DEFAULT_SCENARIO, Scenario
 from sfc_experiments import ConfigError, Exit, RunRequest, RunResult, model_kinds, run_experiment, scenario_of
@@ -108,23 +109,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"(default {DEFAULT_SCENARIO})")
     parser.add_argument("--model", choices=model_kinds(), default="cqr", help="surrogate in the MPC")
     parser.add_argument("--model-path", default="", help="artifact JSON (default sfc_mpc_node/models/<model>.json)")
-    parser.add_argument("--steps", type=int, default=None, help="control steps (default: the scenario's)")
-    parser.add_argument("--warmup-steps", type=int, default=None,
+    parser.add_argument("--steps", type=argtypes.int_in(1, 10**15), default=None,
+                        help="control steps (default: the scenario's)")
+    parser.add_argument("--warmup-steps", type=argtypes.int_in(0, 10**15), default=None,
                         help="samples before the controller is on (default: the scenario's)")
-    parser.add_argument("--d90-max-um", type=float, default=None,
+    parser.add_argument("--d90-max-um", type=argtypes.positive_float, default=None,
                         help="soft upper bound on d90 [um] (default: the scenario's)")
-    parser.add_argument("--seed", type=int, default=None, help="plant seed (default: the scenario's)")
+    parser.add_argument("--seed", type=argtypes.int_in(0, 2**32 - 1), default=None,
+                        help="plant seed (default: the scenario's)")
     parser.add_argument("--mpc-solver", default=None, metavar="NAME",
                         help="the MPC node's solver parameter (default: the node's; sfc_bringup/config/mpc.yaml)")
-    parser.add_argument("--domain-id", type=int, default=int(os.environ.get("SFC_DOMAIN_ID", "91")),
+    parser.add_argument("--domain-id", type=argtypes.domain_id, default=int(os.environ.get("SFC_DOMAIN_ID", "91")),
                         help="private ROS_DOMAIN_ID of the run")
-    parser.add_argument("--lockstep-timeout", type=float, default=None,
+    parser.add_argument("--lockstep-timeout", type=argtypes.positive_float, default=None,
                         help="wall s the plant waits per step (default: the scenario's)")
-    parser.add_argument("--timeout", type=float, default=1800.0, help="wall s budget for the whole run")
+    parser.add_argument("--timeout", type=argtypes.positive_float, default=1800.0,
+                        help="wall s budget for the whole run")
     parser.add_argument("--no-record", dest="record", action="store_false", help="do not record a bag")
     parser.add_argument("--live", action="store_true",
                         help="also start the Foxglove bridge (sfc_foxglove) and print the URL to open")
-    parser.add_argument("--live-port", type=int, default=8765, help="bridge port with --live (0 = any free port)")
+    parser.add_argument("--live-port", type=argtypes.tcp_port, default=8765,
+                        help="bridge port with --live (0 = any free port)")
     parser.add_argument("--live-address", default="127.0.0.1", help="bridge bind address with --live")
     parser.add_argument("--open-loop", action="store_true",
                         help="open_loop_node instead of mpc_node: the MPC problem solved once over the run, the "

@@ -17,7 +17,7 @@ import sys
 
 from sfc_cli.run import EXPECTED, add_arguments, fail, request_from_args
 from sfc_experiments import ConfigError, model_kinds, run_experiment, scenario_of
-from sfc_experiments.api import default_out
+from sfc_experiments.api import check_request, default_out
 from sfc_experiments.exits import worst
 from sfc_experiments.kpi import format_table2, format_table2_seeds
 
@@ -51,29 +51,42 @@ def main(argv: list[str] | None = None) -> int:
     if args.seeds is not None and base.seed is not None:
         return fail("sfc sweep", ConfigError("--seed and --seeds: give one of them"))
     out_dir = args.out_dir or default_out("cs1" if scenario.name == "case_study_1" else scenario.name)
+    if os.path.lexists(out_dir) and not os.path.isdir(out_dir):
+        return fail("sfc sweep", ConfigError(f"--out-dir {out_dir}: exists and is not a directory"))
+    seeds = list(dict.fromkeys(args.seeds)) if args.seeds else [None]
+    if not args.compare_open_loop:
+        # every run of the sweep checked before the first starts: a bag in the way of the third
+        # run must not cost the first two (and nothing is created on a refusal)
+        planned = []
+        for seed in seeds:
+            for model in args.models:
+                name = model if seed is None else f"{model}_seed{seed}"
+                planned.append((seed, model, name, dataclasses.replace(
+                    base, model=model, model_path="", out=os.path.join(out_dir, name),
+                    seed=seed if seed is not None else base.seed)))
+        try:
+            for _, _, _, request in planned:
+                check_request(request)
+        except ConfigError as exc:
+            return fail("sfc sweep", exc)
     os.makedirs(out_dir, exist_ok=True)
     if args.compare_open_loop:
         from sfc_cli.tracking import compare
 
         return compare(base, scenario, out_dir, args.seeds, args.models[0])
-    seeds = list(dict.fromkeys(args.seeds)) if args.seeds else [None]
     by_seed, verdicts_by = {}, {}
     changes = ", ".join(f"{c.w_cryst:g} after {c.after_control_steps}" for c in scenario.w_cryst_schedule)
-    for seed in seeds:
-        for model in args.models:
-            name = model if seed is None else f"{model}_seed{seed}"
-            request = dataclasses.replace(base, model=model, model_path="", out=os.path.join(out_dir, name),
-                                          seed=seed if seed is not None else base.seed)
-            print(f"{scenario.name}, {model.upper()}: {scenario.control_steps} steps, w_cryst {scenario.w_cryst:g}"
-                  f"{' -> ' + changes if changes else ''}; seed {scenario.seed if seed is None else seed}; "
-                  f"bag {request.out}", flush=True)
-            try:
-                run = run_experiment(request)
-            except EXPECTED as exc:
-                return fail(f"sfc sweep: {name}", exc)
-            by_seed.setdefault(seed, {})[model] = dict(run.kpis, wall_s=run.wall_s)
-            verdicts_by[(seed, model)] = run.verdict
-            print(f"  done in {run.wall_s:.0f} s wall; {run.verdict.label()}", flush=True)
+    for seed, model, name, request in planned:
+        print(f"{scenario.name}, {model.upper()}: {scenario.control_steps} steps, w_cryst {scenario.w_cryst:g}"
+              f"{' -> ' + changes if changes else ''}; seed {scenario.seed if seed is None else seed}; "
+              f"bag {request.out}", flush=True)
+        try:
+            run = run_experiment(request)
+        except EXPECTED as exc:
+            return fail(f"sfc sweep: {name}", exc)
+        by_seed.setdefault(seed, {})[model] = dict(run.kpis, wall_s=run.wall_s)
+        verdicts_by[(seed, model)] = run.verdict
+        print(f"  done in {run.wall_s:.0f} s wall; {run.verdict.label()}", flush=True)
     if seeds != [None]:
         return _seeds_table(out_dir, by_seed, verdicts_by)
     results = by_seed[None]

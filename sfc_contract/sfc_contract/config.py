@@ -169,7 +169,9 @@ def check_mapping(cls, values: Mapping[str, Any], where: str = "") -> list:
         if name == "use_sim_time":
             continue
         if name not in specs:
-            problems.append(f"{where}{name}: not a parameter of {cls.__name__}")
+            from .names import did_you_mean
+
+            problems.append(f"{where}{name}: not a parameter of {cls.__name__}{did_you_mean(name, specs)}")
             continue
         reason = check_value(specs[name], value)
         if reason:

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any, Dict, Mapping, Tuple
 
 from . import paths
+from .names import unknown_names
 from .narx import LAG, SAMPLE_TIME_S
 from .window import D90_MAX_M, FLOW_WINDOW_M3S, NOMINAL_FLOWS_M3S, NOMINAL_W_CRYST, W_CRYST_WINDOW
 from .yamlio import load_yaml
@@ -80,8 +81,10 @@ class Scenario:
                 raise ValueError(f"{where}: {key} = {v!r} must be a positive number")
         flows = dict(self.initial_flows)
         if set(flows) != set(FLOW_WINDOW_M3S):
+            extra = sorted(set(flows) - set(FLOW_WINDOW_M3S))
+            hint = f" ({unknown_names('key', extra, FLOW_WINDOW_M3S)})" if extra else ""
             raise ValueError(f"{where}: initial_flows must name exactly {sorted(FLOW_WINDOW_M3S)}, "
-                             f"got {sorted(flows)}")
+                             f"got {sorted(flows)}{hint}")
         for name, v in flows.items():
             lo, hi = FLOW_WINDOW_M3S[name]
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
@@ -157,7 +160,7 @@ def scenario_from_dict(doc: Any, source: str = "") -> Scenario:
         raise ValueError(f"{where}: expected a mapping at the top level, got {type(doc).__name__}")
     unknown = sorted(set(doc) - _FIELDS)
     if unknown:
-        raise ValueError(f"{where}: unknown key(s) {unknown}; known: {sorted(_FIELDS)}")
+        raise ValueError(f"{where}: {unknown_names('key', unknown, _FIELDS)}; known: {sorted(_FIELDS)}")
     data = dict(doc)
     changes = data.get("w_cryst_schedule") or []
     if not isinstance(changes, list):
@@ -165,8 +168,10 @@ def scenario_from_dict(doc: Any, source: str = "") -> Scenario:
     schedule = []
     for i, c in enumerate(changes):
         if not isinstance(c, Mapping) or set(c) != {"after_control_steps", "w_cryst"}:
+            extra = sorted(set(c) - {"after_control_steps", "w_cryst"}) if isinstance(c, Mapping) else []
+            hint = f" ({unknown_names('key', extra, ('after_control_steps', 'w_cryst'))})" if extra else ""
             raise ValueError(f"{where}: w_cryst_schedule[{i}] must be "
-                             "{after_control_steps: N, w_cryst: W}")
+                             "{after_control_steps: N, w_cryst: W}" + hint)
         schedule.append(WCrystChange(c["after_control_steps"], c["w_cryst"]))
     data["w_cryst_schedule"] = tuple(schedule)
     if "initial_flows" in data and not isinstance(data["initial_flows"], Mapping):

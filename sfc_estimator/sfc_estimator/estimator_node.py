@@ -63,7 +63,7 @@ class EstimatorNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__("sfc_estimator", **kwargs)
-        self.config = cfg = declare_config(self, EstimatorConfig)
+        self.config = cfg = declare_config(self, EstimatorConfig, last=True)
         self.p_input_topic = cfg.applied_input_topic
         self.gate = StateGate(cfg)
         self.core = self.gate.core

@@ -38,8 +38,8 @@ from .errors import ConfigError
 from .request import RunRequest, RunResult
 from .verdict import judge
 
-__all__ = ["NO_DEADLINE_S", "check_faults", "check_request", "model_kinds", "mpc_solvers", "run_experiment",
-           "scenario_of"]
+__all__ = ["NO_DEADLINE_S", "check_controller_parameters", "check_faults", "check_limits", "check_request",
+           "model_kinds", "mpc_solvers", "run_experiment", "scenario_of"]
 #: what the plant prints when its controller was gone (sfc_plant.lockstep: "... lost: ...")
 CONTROLLER_LOST_MARK = " lost: "
 
@@ -117,10 +117,103 @@ def check_request(request: RunRequest, scenario: Optional[Scenario] = None) -> N
             raise ConfigError(f"--open-loop plans all {scenario.control_steps} control steps at once: at most "
                               f"{MAX_PLAN_STEPS}")
     check_faults(request, scenario)
+    check_controller_parameters(request, scenario)
+    check_limits(request, scenario)
     out = request.out
     if request.runner == "graph" and out and os.path.lexists(out) and (request.record or not os.path.isdir(out)):
         what = "a directory" if os.path.isdir(out) else "a file"
         raise ConfigError(f"--out {out}: exists ({what}); choose another --out")
+
+
+#: the longest run a request may ask for, in plant steps (warm-up + control): ~1.6 years of plant
+#: time at 50 s a step, a bag of about 1.4 GB (:data:`BAG_BYTES_PER_STEP`); a longer one is a typo
+#: (``--steps 2000000000``) that would otherwise start and die when the disk or the memory is full
+MAX_RUN_STEPS = 1_000_000
+#: what one plant step adds to a bag, measured on case study 1 (bags/examples: 200 kB / 154 steps,
+#: zstd), with a margin
+BAG_BYTES_PER_STEP = 1400
+
+
+def check_limits(request: RunRequest, scenario: Scenario) -> None:
+    """ConfigError for a wall-time budget that is no positive number, a run longer than
+    :data:`MAX_RUN_STEPS` or than the bag's disk can hold (the estimate in the message), a live
+    view port outside 0..65535, an address that is no IP address, or a live port already taken."""
+    import ipaddress
+    import math
+    import shutil
+
+    t = request.timeout_s
+    if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or t <= 0:
+        raise ConfigError(f"--timeout {t}: the run's wall-time budget is a positive number of seconds")
+    steps = int(scenario.max_steps)
+    estimate_mb = steps * BAG_BYTES_PER_STEP / 1e6
+    if steps > MAX_RUN_STEPS:
+        raise ConfigError(f"--steps / control_steps {scenario.control_steps}: a run of {steps} plant steps "
+                          f"(a bag of about {estimate_mb:,.0f} MB); at most {MAX_RUN_STEPS:,} steps")
+    if request.runner == "graph" and request.record:
+        target = os.path.abspath(out_of(request, scenario))
+        parent = os.path.dirname(target)
+        while parent and not os.path.isdir(parent):
+            parent = os.path.dirname(parent)
+        free_mb = shutil.disk_usage(parent or "/").free / 1e6
+        if estimate_mb > free_mb:
+            raise ConfigError(f"--steps / control_steps {scenario.control_steps}: the bag would need about "
+                              f"{estimate_mb:,.0f} MB, {parent} has {free_mb:,.0f} MB free")
+    if request.live:
+        port = request.live_port
+        if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+            raise ConfigError(f"--live-port {port}: a TCP port is 0 (any free one) to 65535")
+        try:
+            ipaddress.ip_address(str(request.live_address))
+        except ValueError:
+            raise ConfigError(f"--live-address {request.live_address}: not an IP address "
+                              "(127.0.0.1 = this machine only, 0.0.0.0 = every interface)") from None
+        if port:
+            _check_port_free(str(request.live_address), port)
+
+
+def _check_port_free(address: str, port: int) -> None:
+    import socket
+
+    family = socket.AF_INET6 if ":" in address else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind((address, port))
+        except OSError as exc:
+            raise ConfigError(f"--live-port {port}: {address}:{port} cannot be listened on ({exc.strerror}); "
+                              "choose another port, or 0 for any free one") from None
+
+
+def check_controller_parameters(request: RunRequest, scenario: Scenario) -> None:
+    """ConfigError for the scenario's ``mpc`` mapping (and its ``d90_max_m``) against the parameters
+    of the controller node that gets them (MpcNodeConfig or OpenLoopNodeConfig, and MpcConfig): an
+    unknown key (with the nearest name), a value of the wrong type, out of range or not finite,
+    or a combination MpcConfig refuses (its own validation)."""
+    from sfc_contract.config import check_mapping, from_parameters, param_specs
+    from sfc_contract.names import unknown_names
+    from sfc_mpc_node.mpc import MpcConfig
+
+    if request.open_loop:
+        from sfc_mpc_node.open_loop_config import OpenLoopNodeConfig as node_cls
+    else:
+        from sfc_mpc_node.node_config import MpcNodeConfig as node_cls
+    where = f"scenario {scenario.source or scenario.name}: mpc"
+    values = scenario.mpc_parameters()
+    own = {cls: {s.name for s in param_specs(cls)} for cls in (node_cls, MpcConfig)}
+    known = set().union(*own.values())
+    unknown = [k for k in values if k not in known and k != "use_sim_time"]
+    if unknown:
+        raise ConfigError(f"{where}: {unknown_names('key', unknown, known)}")
+    for cls, names in own.items():
+        part = {k: v for k, v in values.items() if k in names}
+        problems = check_mapping(cls, part)
+        if problems:
+            raise ConfigError(f"{where}: {problems[0]}")
+    try:
+        from_parameters(MpcConfig, {k: v for k, v in values.items() if k in own[MpcConfig]})
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{where}: {exc}") from None
 
 
 def check_faults(request: RunRequest, scenario: Scenario) -> None:

@@ -45,7 +45,7 @@ try:
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     from sfc_bags.rosutil import import_msg_type, subscription_qos
-    from sfc_ros.params import boolean, float_range, int_range, string
+    from sfc_ros.params import boolean, float_range, int_range, refuse_unknown_parameters, string
     from sfc_ros.run import run_node
 
     from . import core
@@ -223,6 +223,7 @@ class BridgeNode(Node):
             "clients), 'wall' = the receive time", choices=TIME_SOURCES)).value)
         self.server_name = str(p("server_name", NAME, string(
             "server name shown by Foxglove")).value)
+        refuse_unknown_parameters(self)     # before the server binds: a misspelt name is refused
         if not self.address:
             raise ValueError("parameter address must not be empty")
         if self.time_source not in TIME_SOURCES:

@@ -65,7 +65,7 @@ class MpcNode(Node):
     def __init__(self, **kwargs):
         super().__init__("sfc_mpc_node", **kwargs)
         self.node_cfg = declare_config(self, MpcNodeConfig)
-        self.cfg = declare_config(self, MpcConfig)
+        self.cfg = declare_config(self, MpcConfig, last=True)
         # every setpoint is signed (fallbacks too); a bad key file fails here, before the NLP is built
         self.signer = setpoint_signer(self, self.node_cfg.authority_key_file)
         t0 = time.perf_counter()

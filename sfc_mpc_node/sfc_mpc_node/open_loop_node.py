@@ -83,7 +83,7 @@ class OpenLoopNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         self.node_cfg = declare_config(self, OpenLoopNodeConfig)
-        mpc_cfg = declare_config(self, MpcConfig)
+        mpc_cfg = declare_config(self, MpcConfig, last=True)
         self.cfg = mpc_cfg.replace(horizon=self.node_cfg.plan_steps, deadline_s=self.node_cfg.plan_deadline_s)
         kind, path = self.node_cfg.model_kind, self.node_cfg.artifact_path()
         art = load_artifact(path)

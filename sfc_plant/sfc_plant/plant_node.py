@@ -101,7 +101,7 @@ class PlantNode(Node):
             self.get_logger().warn("use_sim_time=true ignored: the plant publishes /clock itself "
                                    "and runs on wall/steady time")
             self.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, False)])
-        self.config = declare_config(self, PlantNodeConfig)
+        self.config = declare_config(self, PlantNodeConfig, last=True)
         runner = build_runner(self.config, self._log)
         verifier = build_verifier(self.config, self._log)
         self.loop = ls.PlantLoop(self.config, runner, clock=time.monotonic, on_action=self._do,

@@ -33,14 +33,21 @@ import threading
 from typing import Callable, Optional
 
 import rclpy
+import rclpy.exceptions
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
-from sfc_ros.params import lock_parameters
+from sfc_ros.params import lock_parameters, params_files, refuse_unknown_parameters
 
 from .internals import rcl_error
 from .startup import STOP_SIGNALS, ignore_stop_signals
 
+#: rclpy's exceptions for a parameter value the user gave that does not fit its declaration (type,
+#: range): a configuration error (one line, exit 2) whatever the node's ``config_errors``
+USER_PARAMETER_ERRORS = (rclpy.exceptions.InvalidParameterException,
+                         rclpy.exceptions.InvalidParameterTypeException,
+                         rclpy.exceptions.InvalidParameterValueException,
+                         rclpy.exceptions.ParameterUninitializedException)
 #: longest wall time a node's teardown waits for its subscribers to acknowledge what it published
 #: (a lost sample is resent at the writer's next heartbeat: Fast DDS sends one every 3 s)
 ACK_WAIT_S = 4.0
@@ -156,13 +163,18 @@ def _run(node_factory, name_for_errors: str, args=None, executor=None, *, signal
         try:
             node = node_factory()
             if hasattr(node, "add_on_set_parameters_callback"):
+                # a name the node does not know, given with -p or in a params file: refused
+                refuse_unknown_parameters(node, sys.argv if args is None else args)
                 lock_parameters(node)   # every parameter read-only at run time (docs/authority.md)
-        except config_errors as exc:
+        except config_errors + USER_PARAMETER_ERRORS as exc:
             signals.phase = "teardown"
             if not signals.stop_requested:      # else: stopped while the node was being built
                 # bad configuration: one clear line, no traceback
-                print(f"{name_for_errors}: {error_prefix}{exc}", file=sys.stderr)
+                print(f"{name_for_errors}: {error_prefix}{describe_error(exc)}", file=sys.stderr)
                 rc = 2
+            if node is not None:                # refused once built: torn down, never spun
+                _teardown(None, node, None, name_for_errors, error_prefix, run_errors, rc)
+                node = None
         except Exception:
             signals.phase = "teardown"
             # a signal during a long construction can surface as another error of the half-built
@@ -192,7 +204,7 @@ def _run(node_factory, name_for_errors: str, args=None, executor=None, *, signal
                 rc = int(result(node) or 0)
     except run_errors as exc:
         signals.phase = "teardown"
-        print(f"{name_for_errors}: {error_prefix}{exc}", file=sys.stderr)
+        print(f"{name_for_errors}: {error_prefix}{describe_error(exc)}", file=sys.stderr)
         rc = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -200,6 +212,18 @@ def _run(node_factory, name_for_errors: str, args=None, executor=None, *, signal
         signals.phase = "teardown"
         rc = _teardown(ex, node, on_exit, name_for_errors, error_prefix, run_errors, rc)
     return rc
+
+
+def describe_error(exc: BaseException) -> str:
+    """One line for a configuration error: rclpy's parameter exceptions carry (message, name)."""
+    if isinstance(exc, rclpy.exceptions.ParameterException) and exc.args:
+        msg = str(exc.args[0])
+        name = str(exc.args[1]) if len(exc.args) > 1 else ""
+        if name and name not in msg:
+            msg = f"parameter {name}: {msg}"
+    else:
+        msg = str(exc)
+    return " ".join(msg.split())
 
 
 def params_file_problem(argv) -> Optional[str]:
@@ -210,17 +234,7 @@ def params_file_problem(argv) -> Optional[str]:
     documents."""
     from sfc_contract.yamlio import load_parameter_file
 
-    argv = [str(a) for a in (argv or [])]
-    files = []
-    in_ros = False
-    for i, a in enumerate(argv):
-        if a == "--ros-args":
-            in_ros = True
-        elif a == "--":
-            in_ros = False
-        elif in_ros and a == "--params-file" and i + 1 < len(argv):
-            files.append(argv[i + 1])
-    for f in files:
+    for f in params_files(argv):
         try:
             load_parameter_file(f)
         except ValueError as exc:
@@ -237,7 +251,7 @@ def _teardown(ex, node, on_exit, name_for_errors, error_prefix, run_errors, rc) 
             try:
                 on_exit(node)
             except run_errors as exc:
-                print(f"{name_for_errors}: {error_prefix}{exc}", file=sys.stderr)
+                print(f"{name_for_errors}: {error_prefix}{describe_error(exc)}", file=sys.stderr)
                 rc = 2
         if node is not None:
             _wait_for_acks(node, ACK_WAIT_S)

@@ -15,6 +15,7 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
+from sfc_contract import argtypes
 from sfc_contract.narx import OUTPUT_NAMES as Y_NAMES
 from sfc_contract.outputs import check_new_file
 from sfc_contract.paths import models_dir
@@ -23,6 +24,9 @@ from sfc_mpc_node.surrogate.artifact import KINDS, load_artifact, save_artifact
 from .data import DEFAULT_FRACTIONS, Split, file_sha256, load_dataset, make_splits
 
 DEFAULT_MODELS_DIR = str(models_dir())
+#: the largest dataset `sfc generate` makes: 100x the paper's largest (50 000 samples), about 2 GB of
+#: arrays; a larger --samples is a typo (1e15 would ask for terabytes)
+MAX_SAMPLES = 5_000_000
 
 
 def _err(prog: str, msg: str) -> int:
@@ -36,11 +40,13 @@ def generate_main(argv: Optional[List[str]] = None) -> int:
     ap = argparse.ArgumentParser(prog="sfc generate",
                                  description="Open-loop simulator runs -> NARX training dataset")
     ap.add_argument("--out", required=True, help="output .npz (a .json provenance goes next to it)")
-    ap.add_argument("--samples", type=int, default=50_000, help="NARX samples in total (50000)")
-    ap.add_argument("--samples-per-traj", type=int, default=500)
-    ap.add_argument("--burn-in", type=int, default=10, help="samples dropped per trajectory")
+    ap.add_argument("--samples", type=argtypes.int_in(1, MAX_SAMPLES), default=50_000,
+                    help="NARX samples in total (50000)")
+    ap.add_argument("--samples-per-traj", type=argtypes.int_in(1, MAX_SAMPLES), default=500)
+    ap.add_argument("--burn-in", type=argtypes.int_in(0, MAX_SAMPLES), default=10,
+                    help="samples dropped per trajectory")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--workers", type=argtypes.int_in(1, 1024), default=2)
     ap.add_argument("--params", default=None, help="simulator parameter YAML")
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--force", action="store_true", help="replace an existing dataset")
