@@ -27,6 +27,7 @@ Exit status: 0 when every installed solver ran, 1 when the recorded QPs could no
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import time
@@ -84,6 +85,19 @@ def slack_form(q):
     xl = np.concatenate([q["lo"], np.zeros(m)])
     xu = np.concatenate([q["hi"], np.full(m, np.inf)])
     return P, c, G, q["b"], xl, xu
+
+
+@contextlib.contextmanager
+def _stdout_silenced():
+    sys.stdout.flush()
+    saved = os.dup(1)
+    with open(os.devnull, "w") as null:
+        os.dup2(null.fileno(), 1)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
 
 
 # --- one routine per solver: (prepare(qps) -> state, solve(state, q) -> d or None) ---------------------
@@ -158,7 +172,7 @@ def piqp_solver():
         P, c, G, h, xl, xu = slack_form(q)
         s = piqp.DenseSolver()
         s.settings.verbose = False
-        s.setup(P, c, None, None, G, h, xl, np.minimum(xu, 1e30))
+        s.setup(P, c, G=G, h_u=h, x_l=xl, x_u=np.minimum(xu, 1e30))
         status = s.solve()
         return np.array(s.result.x[:q["g"].size]) if status == piqp.PIQP_SOLVED else None
     return None, solve
@@ -175,7 +189,8 @@ def qpoases_solver():
             state["S"] = ca.conic("S", "qpoases", {"h": ca.DM(np.ones_like(P)).sparsity(),
                                                     "a": ca.DM(np.ones_like(G)).sparsity()},
                                   {"printLevel": "none", "error_on_fail": False})
-        r = state["S"](h=P, g=c, a=G, lba=-np.inf, uba=h, lbx=xl, ubx=xu)
+        with _stdout_silenced():      # qpOASES prints its licence banner on stdout, from C
+            r = state["S"](h=P, g=c, a=G, lba=-np.inf, uba=h, lbx=xl, ubx=xu)
         if not state["S"].stats().get("success", False):
             return None
         return np.array(r["x"]).ravel()[:q["g"].size]
