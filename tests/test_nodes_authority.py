@@ -153,7 +153,10 @@ def test_rogue_flood_applies_nothing_the_mpc_commands_every_step(ros_available, 
         assert a.controller_id == "sfc_mpc_node" and a.q_tm_m3s != 900 * ML
     reports = authority_reports(bag)
     counts = window_counts(reports)
-    assert counts.get("bad_tag", 0) > rate and set(counts) <= {"bad_tag", "not_started"}, counts
+    # refused: before step 0 as not started, after it for the missing tag; how many fall on either
+    # side is the machine's speed (a quiet machine runs the 30 steps in under a second of flooding)
+    assert sum(counts.values()) > rate and counts.get("bad_tag", 0) > 0, counts
+    assert set(counts) <= {"bad_tag", "not_started"}, counts
     alarms = [(msg, kv) for level, msg, kv in reports if level == 2]
     assert alarms and all("/sfc_rogue" in kv["unauthorized_publishers"] for _, kv in alarms)
     assert "ALARM: not the controller on /sfc/setpoint: /sfc_rogue" in alarms[0][0]

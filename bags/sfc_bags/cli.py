@@ -67,7 +67,7 @@ def replay_main(argv=None) -> int:
                     help="time factor: 1 recorded pace, 10 ten times faster, 0 as fast as possible")
     ap.add_argument("--topics", nargs="*", default=[], help="play only these topics")
     ap.add_argument("--start", type=argtypes.nonneg_float, default=0.0, help="start offset from bag start [s]")
-    ap.add_argument("--end", type=float, default=-1.0, help="end offset from bag start [s]")
+    ap.add_argument("--end", type=argtypes.finite_float, default=-1.0, help="end offset from bag start [s]")
     ap.add_argument("--wait-subscribers", type=argtypes.nonneg_float, default=0.0,
                     help="wait up to this long for a subscriber on every topic [s]")
     ap.add_argument("--clock-from-log-time", action="store_true",

@@ -43,6 +43,7 @@ from sfc_cli.cs2_plan import (
 from sfc_cli.cs2_results import format_table, make_rows, plot, write_csv, write_text
 from sfc_cli.cs2_store import Store
 from sfc_cli.main import ROOT
+from sfc_contract import argtypes
 from sfc_experiments.errors import ConfigError
 from sfc_experiments.exits import Exit
 
@@ -56,9 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"default: sizes {list(DEFAULT_SIZES)} x {DEFAULT_DATASETS} datasets (< 20 min on 2 "
                         f"cores); paper: {len(PAPER_SIZES)} sizes {PAPER_SIZES[0]}..{PAPER_SIZES[-1]} x "
                         f"{PAPER_DATASETS} datasets")
-    p.add_argument("--sizes", type=int, nargs="+", default=None, help="training-set sizes [NARX samples] "
+    p.add_argument("--sizes", type=argtypes.count, nargs="+", default=None, help="training-set sizes [NARX samples] "
                    "(overrides the grid's)")
-    p.add_argument("--datasets", "--replicas", dest="datasets", type=int, default=None,
+    p.add_argument("--datasets", "--replicas", dest="datasets", type=argtypes.count, default=None,
                    help="datasets per size (overrides the grid's)")
     p.add_argument("--models", nargs="+", default=list(KINDS), choices=KINDS)
     p.add_argument("--out-dir", default=os.path.join(ROOT, "out", "cs2"), help="results, study manifest "
@@ -67,22 +68,24 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default: --out-dir); shared by every worker")
     p.add_argument("--scheduler", default="", help="tcp://HOST:PORT of a running Dask scheduler "
                    "(default: a LocalCluster on this machine)")
-    p.add_argument("--workers", type=int, default=0, help="LocalCluster worker processes (default: one "
+    p.add_argument("--workers", type=argtypes.int_in(0, 4096), default=0,
+                   help="LocalCluster worker processes (default: one "
                    "per CPU core)")
     p.add_argument("--graph", action="store_true", help="run every closed loop through the real ROS node "
                    "graph (each worker on its own ROS domain) instead of in-process")
     p.add_argument("--force", action="store_true", help="use --out-dir even if it holds another study "
                    "(finished tasks with unchanged inputs are still reused)")
     p.add_argument("--scenario", default="case_study_1", help="closed-loop scenario (name or YAML path)")
-    p.add_argument("--steps", type=int, default=None, help="control steps per closed loop (default: the "
+    p.add_argument("--steps", type=argtypes.count, default=None, help="control steps per closed loop (default: the "
                    "scenario's, 150)")
-    p.add_argument("--warmup-steps", type=int, default=None, help=argparse.SUPPRESS)
-    p.add_argument("--seed", type=int, default=None, help="plant seed (default: the scenario's)")
-    p.add_argument("--d90-max-um", type=float, default=None, help="d90 bound [um] (default: the scenario's)")
-    p.add_argument("--lockstep-timeout", type=float, default=None, help=argparse.SUPPRESS)
-    p.add_argument("--max-epochs", type=int, default=None, help="cap on training epochs (default: "
+    p.add_argument("--warmup-steps", type=argtypes.int_in(0, 10**9), default=None, help=argparse.SUPPRESS)
+    p.add_argument("--seed", type=argtypes.seed, default=None, help="plant seed (default: the scenario's)")
+    p.add_argument("--d90-max-um", type=argtypes.positive_float, default=None,
+                   help="d90 bound [um] (default: the scenario's)")
+    p.add_argument("--lockstep-timeout", type=argtypes.positive_float, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--max-epochs", type=argtypes.count, default=None, help="cap on training epochs (default: "
                    "sfc train's; for quick looks)")
-    p.add_argument("--train-time-budget", type=float, default=3600.0,
+    p.add_argument("--train-time-budget", type=argtypes.positive_float, default=3600.0,
                    help="wall s per network before training stops (default 3600: large, so that a model "
                         "is a function of its seed and data, not of the machine's load)")
     p.add_argument("--inject-failure", action="append", default=[], metavar="TASK:[MODEL:]SIZE:REPLICA",

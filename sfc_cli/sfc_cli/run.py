@@ -115,7 +115,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="samples before the controller is on (default: the scenario's)")
     parser.add_argument("--d90-max-um", type=argtypes.positive_float, default=None,
                         help="soft upper bound on d90 [um] (default: the scenario's)")
-    parser.add_argument("--seed", type=argtypes.int_in(0, 2**32 - 1), default=None,
+    parser.add_argument("--seed", type=argtypes.seed, default=None,
                         help="plant seed (default: the scenario's)")
     parser.add_argument("--mpc-solver", default=None, metavar="NAME",
                         help="the MPC node's solver parameter (default: the node's; sfc_bringup/config/mpc.yaml)")

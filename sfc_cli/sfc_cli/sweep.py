@@ -16,6 +16,7 @@ import os
 import sys
 
 from sfc_cli.run import EXPECTED, add_arguments, fail, request_from_args
+from sfc_contract import argtypes
 from sfc_experiments import ConfigError, model_kinds, run_experiment, scenario_of
 from sfc_experiments.api import check_request, default_out
 from sfc_experiments.exits import worst
@@ -39,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--compare-open-loop", action="store_true",
                         help="the paper's open- vs closed-loop experiment (use with --scenario tracking): the first "
                              "of --models in open and in closed loop, d50 tracking errors and tracking.png")
-    parser.add_argument("--seeds", type=int, nargs="+", default=None,
+    parser.add_argument("--seeds", type=argtypes.seed, nargs="+", default=None,
                         help="plant seeds: each model (with --compare-open-loop: both loops) once per seed, Table 2 "
                              "as median [min, max] over them (default: the scenario's seed)")
     args = parser.parse_args(argv)

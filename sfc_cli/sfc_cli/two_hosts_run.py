@@ -39,6 +39,7 @@ import time
 from typing import Callable, Optional, Sequence, Tuple
 
 from sfc_cli.two_hosts import DISCOVERY, PROFILE_FILE, SIDE_NAMES, TwoHosts
+from sfc_contract import argtypes
 from sfc_experiments.request import Fault
 
 #: the watcher's node name (host A's graph shows it)
@@ -304,7 +305,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--two-hosts", action="store_true",
                         help="plant + recorder in one network namespace, estimator + controller in another, "
                              "joined by a veth pair; DDS over UDP only (needs root; docs/deployment.md)")
-    parser.add_argument("--loss", type=float, default=0.0,
+    parser.add_argument("--loss", type=argtypes.float_in(0.0, 100.0), default=0.0,
                         help="with --two-hosts: drop this %% of the packets both ways across the link")
     parser.add_argument("--link-down", default="", metavar="STEP:DURATION_S",
                         help="with --two-hosts: take the link down when the plant publishes step STEP (counted "

@@ -48,3 +48,25 @@ def int_in(lo: int, hi: int):
 domain_id = int_in(0, 232)
 #: a TCP port (0 = any free one)
 tcp_port = int_in(0, 65535)
+
+
+def finite_float(text: str) -> float:
+    """Any finite number (an offset where a negative value has a meaning)."""
+    return _number(text)
+
+
+def float_in(lo: float, hi: float):
+    """A finite number in [lo, hi]."""
+    def parse(text: str) -> float:
+        value = _number(text)
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{text!r}: must be in {lo:g} .. {hi:g}")
+        return value
+    parse.__name__ = f"number {lo:g}..{hi:g}"
+    return parse
+
+
+#: a random seed (numpy's SeedSequence takes any non-negative integer; 32 bits are recorded)
+seed = int_in(0, 2**32 - 1)
+#: a count of something that must happen at least once
+count = int_in(1, 10**9)

@@ -150,7 +150,8 @@ def node_value(spec: ParamSpec, value: Any) -> Any:
         value = []
     if isinstance(value, tuple):
         value = list(value)
-    if spec.kind == "float[]":
+    if spec.kind == "float[]" and isinstance(value, list) and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
         value = [float(v) for v in value]
     if spec.kind == "str[]" and value == [""]:
         value = []

@@ -45,7 +45,7 @@ def generate_main(argv: Optional[List[str]] = None) -> int:
     ap.add_argument("--samples-per-traj", type=argtypes.int_in(1, MAX_SAMPLES), default=500)
     ap.add_argument("--burn-in", type=argtypes.int_in(0, MAX_SAMPLES), default=10,
                     help="samples dropped per trajectory")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=argtypes.seed, default=0)
     ap.add_argument("--workers", type=argtypes.int_in(1, 1024), default=2)
     ap.add_argument("--params", default=None, help="simulator parameter YAML")
     ap.add_argument("--no-progress", action="store_true")
@@ -81,11 +81,11 @@ def train_main(argv: Optional[List[str]] = None) -> int:
     ap.add_argument("kind", choices=KINDS)
     ap.add_argument("--data", required=True, help="dataset .npz from 'sfc generate'")
     ap.add_argument("--out", required=True, help="artifact .json to write")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--split-seed", type=int, default=0)
-    ap.add_argument("--max-epochs", type=int, default=None)
-    ap.add_argument("--time-budget", type=float, default=None, help="seconds per network")
-    ap.add_argument("--threads", type=int, default=1, help="torch threads (1 or 2)")
+    ap.add_argument("--seed", type=argtypes.seed, default=0)
+    ap.add_argument("--split-seed", type=argtypes.seed, default=0)
+    ap.add_argument("--max-epochs", type=argtypes.count, default=None)
+    ap.add_argument("--time-budget", type=argtypes.positive_float, default=None, help="seconds per network")
+    ap.add_argument("--threads", type=argtypes.int_in(1, 256), default=1, help="torch threads (1 or 2)")
     ap.add_argument("--verbose", action="store_true")
     ap.add_argument("--no-steady-state", action="store_true",
                     help="skip recording the d90 interval widths at steady state (simulator)")
@@ -193,16 +193,16 @@ def evaluate_main(argv: Optional[List[str]] = None) -> int:
     ap.add_argument("--models", nargs="*", default=None, help="artifact files (default: "
                     "<models-dir>/{nn,cqr,bll}.json)")
     ap.add_argument("--plot", default=None, help="write a Figure-6-like PNG here")
-    ap.add_argument("--traj", type=int, default=None, help="dataset trajectory for the plot")
-    ap.add_argument("--steps", type=int, default=150, help="free-run steps in the plot (150)")
+    ap.add_argument("--traj", type=argtypes.int_in(0, 10**9), default=None, help="dataset trajectory for the plot")
+    ap.add_argument("--steps", type=argtypes.count, default=150, help="free-run steps in the plot (150)")
     ap.add_argument("--json", default=None, help="also write the metrics as JSON")
     ap.add_argument("--no-steady-state", action="store_true",
                     help="skip the interval widths at steady state (w_cryst 0.001 vs 0.01)")
     ap.add_argument("--noise-floor", action="store_true",
                     help="also estimate the simulator's irreducible one-step noise (replicas)")
-    ap.add_argument("--noise-floor-pairs", type=int, default=8,
+    ap.add_argument("--noise-floor-pairs", type=argtypes.count, default=8,
                     help="replica pairs (same inputs, other seeds) for --noise-floor (8)")
-    ap.add_argument("--noise-floor-samples", type=int, default=400,
+    ap.add_argument("--noise-floor-samples", type=argtypes.count, default=400,
                     help="samples of 50 s per replica for --noise-floor (400)")
     a = ap.parse_args(argv)
     from .evaluate import one_step_metrics, pick_test_trajectory, plot_free_run, table1

@@ -31,6 +31,7 @@ import math
 import sys
 from typing import List, Optional
 
+from sfc_contract import argtypes
 from sfc_contract.narx import OUTPUT_NAMES, SAMPLE_TIME_S, WIRE_FLOW_NAMES
 from sfc_contract.outputs import OutputError, atomic_file, check_new_file
 
@@ -125,11 +126,11 @@ def build_parser() -> argparse.ArgumentParser:
                                  epilog="Columns of the input CSV: " + ",".join(INPUT_COLUMNS))
     ap.add_argument("--inputs", required=True, help="input schedule CSV (SI units)")
     ap.add_argument("--output", required=True, help="output CSV of the outlet trajectory")
-    ap.add_argument("--sample-time", type=float, default=SAMPLE_TIME_S,
+    ap.add_argument("--sample-time", type=argtypes.positive_float, default=SAMPLE_TIME_S,
                     help=f"output sample time [s] (default {SAMPLE_TIME_S:g})")
-    ap.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    ap.add_argument("--seed", type=argtypes.seed, default=0, help="random seed (default 0)")
     ap.add_argument("--params", default=None, help="parameter YAML (default: built-in defaults)")
-    ap.add_argument("--duration", type=float, default=None,
+    ap.add_argument("--duration", type=argtypes.positive_float, default=None,
                     help="simulated time [s] (default: last row time + one sample time)")
     ap.add_argument("--steady-state", action="store_true",
                     help="start from steady state under the first row's inputs")
