@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import io
 import os
 import sys
 import time
@@ -94,8 +95,12 @@ def _stdout_silenced():
     with open(os.devnull, "w") as null:
         os.dup2(null.fileno(), 1)
         try:
-            yield
+            with contextlib.redirect_stdout(io.StringIO()):   # CasADi writes through sys.stdout
+                yield
         finally:
+            import ctypes
+
+            ctypes.CDLL(None).fflush(None)      # C's buffered stdout goes to /dev/null, not later
             os.dup2(saved, 1)
             os.close(saved)
 
@@ -184,12 +189,12 @@ def qpoases_solver():
 
     def solve(st, q):
         P, c, G, h, xl, xu = slack_form(q)
-        if state["S"] is None:
-            # CasADi's qpOASES interface hot-starts every call after the first (same sparsity)
-            state["S"] = ca.conic("S", "qpoases", {"h": ca.DM(np.ones_like(P)).sparsity(),
-                                                    "a": ca.DM(np.ones_like(G)).sparsity()},
-                                  {"printLevel": "none", "error_on_fail": False})
-        with _stdout_silenced():      # qpOASES prints its licence banner on stdout, from C
+        with _stdout_silenced():      # qpOASES prints its licence banner on stdout
+            if state["S"] is None:
+                # CasADi's qpOASES interface hot-starts every call after the first (same sparsity)
+                state["S"] = ca.conic("S", "qpoases", {"h": ca.DM(np.ones_like(P)).sparsity(),
+                                                        "a": ca.DM(np.ones_like(G)).sparsity()},
+                                      {"printLevel": "none", "error_on_fail": False})
             r = state["S"](h=P, g=c, a=G, lba=-np.inf, uba=h, lbx=xl, ubx=xu)
         if not state["S"].stats().get("success", False):
             return None
