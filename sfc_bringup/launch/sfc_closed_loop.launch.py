@@ -152,8 +152,8 @@ class ClosedLoopValues(Action):
         # launch keeps an argument it has not declared without a word (a misspelt `max_step:=3`
         # would run the scenario's 150 steps): refused, with the nearest declared name
         declared = {name for name, _, _ in ARGUMENTS}
-        unknown = [n for n in context.launch_configurations
-                   if n not in declared and not n.startswith(VALUES.format(""))]
+        unknown = [n for n in context.launch_configurations          # ros2 launch's own options
+                   if n not in declared and not n.startswith((VALUES.format(""), "launch-"))]  # (--launch-prefix)
         if unknown:
             raise RuntimeError(f"{unknown_names('launch argument', unknown, declared)}; the arguments are "
                                f"{', '.join(sorted(declared))} (--show-args)")
