@@ -54,7 +54,10 @@ def test_closed_loop_case_study_runs_through_ros_topics(tmp_path, ros_domain, mo
     assert [r[0] for r in rows] == list(range(len(rows))), "one setpoint per step, in order"
     from sfc_bags.reader import open_bag  # the bag is in sim time: each outlet at its sample time
 
-    for raw, m in open_bag(bag).decoded(["/sfc/plant/outlet"]):
+    reader = open_bag(bag)
+    assert reader.run_end["end"] == "completed" and reader.run_end["verdict"] == "accepted", reader.run_end
+    assert reader.warnings == []
+    for raw, m in reader.decoded(["/sfc/plant/outlet"]):
         assert raw.log_time_ns == m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, (m.step, raw.log_time_ns)
     assert len(rows) >= steps
     for step, q_pm, q_air, q_tm, source in rows:

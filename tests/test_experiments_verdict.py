@@ -249,6 +249,10 @@ def test_sweep_with_every_step_held_exits_3_and_says_rejected(tmp_path, ros_doma
     saved = json.loads((out / "table2.json").read_text())["nn"]
     assert saved["verdict"]["accepted"] is False and saved["verdict"]["held_steps"] >= 1
     assert saved["applied_hold_share"] > 0 and saved["solver_requested"] == "ipopt"
+    from sfc_bags.reader import open_bag
+
+    end = open_bag(out / "nn").run_end           # the bag keeps how its run ended, and its verdict
+    assert end["end"] == "completed" and end["verdict"].startswith("rejected: "), end
 
 
 @pytest.mark.slow

@@ -143,6 +143,9 @@ def analyze_main(argv=None, kpi_lines=None, add_arguments=None) -> int:
     ap.add_argument("--strict", action="store_true", help="a truncated bag is an error")
     ap.add_argument("--force", action="store_true",
                     help="replace an existing --out directory that is not an earlier analysis")
+    ap.add_argument("--allow-cut", action="store_true",
+                    help="control KPIs also of a run that did not complete (its metadata.yaml says it was "
+                         "stopped or interrupted): over the steps it ran, marked")
     if add_arguments is not None:
         add_arguments(ap)
     a = ap.parse_args(argv)
@@ -157,10 +160,25 @@ def analyze_main(argv=None, kpi_lines=None, add_arguments=None) -> int:
                 return _err("analyze", f"{reader.path}: {reader.problem}")
             print(f"sfc analyze: warning: {reader.path}: {reader.problem}; analysing the "
                   f"{reader.message_count} recovered messages", file=sys.stderr)
+        for warning in reader.warnings:
+            print(f"sfc analyze: warning: {warning}", file=sys.stderr)
+        run_end = reader.run_end
+        cut = bool(run_end) and run_end["end"] != "completed"
         lines = []
+        if run_end:
+            lines.append(f"run: {run_end['end']}{' - ' + run_end['detail'] if run_end['detail'] else ''}")
+            lines.append(f"verdict of the run: {run_end['verdict']}")
+        else:
+            lines.append("run: how it ended is not recorded (not a bag of sfc run, or its run was killed outright)")
 
         def kpis(summ, tmp_dir):        # written into the analysis before it is renamed
             if summ.has_topic(DIAG) and kpi_lines is not None:
+                if cut and not a.allow_cut:
+                    lines.append(f"control KPIs: none -- the run was {run_end['end']} before its end, so KPIs "
+                                 "over the steps it ran would pass for the run's (--allow-cut computes them, marked)")
+                    return
+                if cut:
+                    lines.append(f"control KPIs of a run {run_end['end']} before its end (--allow-cut):")
                 lines.extend(kpi_lines(a.bag, tmp_dir, a))
 
         summ, tabs, figs = analyze(a.bag, a.out, fmt=a.format, make_figures=not a.no_figures,

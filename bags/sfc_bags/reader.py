@@ -132,6 +132,49 @@ class BagReader:
             self._scan()
         self.topics = self._build_topics()
         self._validate_schemas()
+        self.warnings = self._metadata_warnings()
+
+    # ------------------------------------------------------------------ metadata.yaml against the MCAP
+    def _metadata_warnings(self) -> list[str]:
+        """What metadata.yaml misses or gets wrong against the MCAP (the MCAP is what is read):
+        no metadata.yaml in a bag directory, or message counts that differ from a complete
+        MCAP's (a bag edited or copied in part)."""
+        if self.bag_dir is None:
+            return []
+        meta = self.bag_dir / "metadata.yaml"
+        if self.metadata is None:
+            return [f"{meta}: missing; the bag is read from {self.path.name} alone (sfc repair "
+                    f"{self.bag_dir} OUT writes a complete bag with its metadata)"]
+        if self.truncated or (self.metadata.get("custom_data") or {}).get("sfc_finalized") == "false":
+            return []            # a bag being written or cut: its metadata lags by design
+        said = self.metadata.get("message_count")
+        held = sum(t.count for t in self.topics.values())
+        out = []
+        if isinstance(said, int) and not isinstance(said, bool) and said != held:
+            out.append(f"{meta}: message_count {said}, the MCAP holds {held} messages; the MCAP's "
+                       "counts are used")
+        for entry in self.metadata.get("topics_with_message_count") or []:
+            if not isinstance(entry, dict):
+                continue
+            name = (entry.get("topic_metadata") or {}).get("name")
+            count = entry.get("message_count")
+            if name in self.topics and isinstance(count, int) and count != self.topics[name].count:
+                out.append(f"{meta}: {name} has message_count {count}, the MCAP holds "
+                           f"{self.topics[name].count}")
+                break
+        return out
+
+    @property
+    def run_end(self) -> dict:
+        """How the run that recorded this bag ended, as the experiment API wrote it into
+        metadata.yaml (:func:`sfc_bags.runend.record_run_end`): ``{"end": "completed" |
+        "stopped" | "interrupted", "detail": ..., "verdict": ...}``, or {} (not written: a bag of
+        ``sfc record`` or ``ros2 bag record``, or of a run killed outright)."""
+        custom = (self.metadata or {}).get("custom_data") or {}
+        if "sfc_run_end" not in custom:
+            return {}
+        return {"end": str(custom.get("sfc_run_end")), "detail": str(custom.get("sfc_run_end_detail", "")),
+                "verdict": str(custom.get("sfc_run_verdict", ""))}
 
     # ------------------------------------------------------------------ opening
     def _check_magic(self) -> None:

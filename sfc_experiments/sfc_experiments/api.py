@@ -27,6 +27,7 @@ bag that cannot be written or read, RuntimeError / TimeoutError for a run that d
 from __future__ import annotations
 
 import os
+import sys
 import time
 from typing import Optional
 
@@ -285,15 +286,48 @@ def _run_inprocess(request: RunRequest, scenario: Scenario) -> RunResult:
 
 # ------------------------------------------------------------------------------ the node graph
 def _run_graph(request: RunRequest, scenario: Scenario) -> RunResult:
+    from . import completeness
+
+    out = out_of(request, scenario)
+    graph_spec(request, scenario, out)                     # a missing artifact: before any output
+    log_dir = completeness.prepare_run_output(out, request.record)   # exists / read-only: before any node
+    # from here the bag is this run's: how the run ends is written into it (sfc_bags.runend)
+    try:
+        result = _run_graph_nodes(request, scenario, out, log_dir)
+    except KeyboardInterrupt:
+        _record_run_end(request, out, "interrupted", "interrupted (Ctrl-C or SIGTERM of the run)")
+        raise
+    except Exception as exc:
+        _record_run_end(request, out, "stopped", str(exc))
+        raise
+    if result.verdict.controller_lost:
+        _record_run_end(request, out, "stopped", result.verdict.controller_lost, result.verdict.label())
+    else:
+        _record_run_end(request, out, "completed", f"{scenario.max_steps} plant steps in {result.wall_s:.1f} s wall",
+                        result.verdict.label())
+    return result
+
+
+def _record_run_end(request: RunRequest, out: str, end: str, detail: str, verdict: str = "") -> None:
+    """How the run ended, into its bag's metadata.yaml (when it has a bag with one)."""
+    if not request.record:
+        return
+    from sfc_bags.runend import record_run_end
+
+    try:
+        record_run_end(out, end, detail, verdict or "none: the run did not complete")
+    except (OSError, ValueError) as exc:     # the bag's disk full or its metadata unreadable: said, not fatal
+        print(f"sfc run: could not record how the run ended in {out}/metadata.yaml: {exc}", file=sys.stderr)
+
+
+def _run_graph_nodes(request: RunRequest, scenario: Scenario, out: str, log_dir: str) -> RunResult:
+    """The nodes of the run, its bag checked and judged (see :func:`_run_graph`)."""
     from sfc_contract.authority import fresh_key_file
     from sfc_contract.loop_auth import provision_keyrings
     from sfc_ros.launcher import Graph
 
     from . import completeness
 
-    out = out_of(request, scenario)
-    graph_spec(request, scenario, out)                     # a missing artifact: before any output
-    log_dir = completeness.prepare_run_output(out, request.record)   # exists / read-only: before any node
     # command authority (docs/authority.md): a fresh key per run (mode 0600) in the run's log
     # directory, held by the plant and the one controller it accepts; producer authentication: a
     # key ring per node (mode 0600) with its own key and its producers' only, fresh per run
