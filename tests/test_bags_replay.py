@@ -130,5 +130,6 @@ def test_replay_cli_rejects_bad_input(tmp_path, capsys):
     assert replay_main([str(bad)]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and str(bad) in err and "not an MCAP file" in err
-    assert replay_main([str(REFERENCE), "--rate", "-1"]) == 2
-    assert "--rate" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:          # refused while parsing (sfc_contract.argtypes)
+        replay_main([str(REFERENCE), "--rate", "-1"])
+    assert stop.value.code == 2 and "--rate" in capsys.readouterr().err

@@ -177,7 +177,7 @@ def test_bad_input_gives_one_line_and_exit_2_without_working(tmp_path):
                     "free", "1 datasets of up to 1000000000000 samples")
     assert not os.path.exists(tmp_path / "b" / "data")
     # nonsense
-    one_line_exit_2(sweep(tmp_path / "c", "--sizes", "0"), "--sizes must be >= 1")
+    one_line_exit_2(sweep(tmp_path / "c", "--sizes", "0"), "argument --sizes: '0': must be in 1 ..")
     one_line_exit_2(sweep(tmp_path / "c", "--datasets", "0"), "--datasets must be >= 1")
     one_line_exit_2(sweep(tmp_path / "c", "--inject-failure", "train:300"), "--inject-failure")
     one_line_exit_2(sweep(tmp_path / "c", "--scenario", "no_such_scenario"), "no_such_scenario")

@@ -116,7 +116,7 @@ def test_config_fields_give_specs_and_checks():
     assert "not one of" in config.check_value(specs["mode"], "c")
     assert "expected int" in config.check_value(specs["steps"], 2.5)
     assert config.check_mapping(_Demo, {"gain": 1.0, "use_sim_time": True}) == []
-    assert config.check_mapping(_Demo, {"gainz": 1.0}) == ["gainz: not a parameter of _Demo"]
+    assert config.check_mapping(_Demo, {"gainz": 1.0}) == ["gainz: not a parameter of _Demo (did you mean 'gain'?)"]
     built = config.from_parameters(_Demo, {"gain": 4, "m": -1.0, "times": [1.0]})
     assert built.gain == 4.0 and isinstance(built.gain, float) and built.m is None and built.times == [1.0]
 

@@ -40,7 +40,8 @@ def test_config_defaults_are_the_cores_and_bad_values_are_named():
         EstimatorConfig(lag=0)
     with pytest.raises(ValueError, match="psd_smoothing_alpha: 1.5 outside"):
         EstimatorConfig(psd_smoothing_alpha=1.5)
-    assert check_mapping(EstimatorConfig, {"lagg": 4}) == ["lagg: not a parameter of EstimatorConfig"]
+    assert check_mapping(EstimatorConfig, {"lagg": 4}) == \
+        ["lagg: not a parameter of EstimatorConfig (did you mean 'lag'?)"]
 
 
 @pytest.mark.ros

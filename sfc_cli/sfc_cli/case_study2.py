@@ -57,8 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"default: sizes {list(DEFAULT_SIZES)} x {DEFAULT_DATASETS} datasets (< 20 min on 2 "
                         f"cores); paper: {len(PAPER_SIZES)} sizes {PAPER_SIZES[0]}..{PAPER_SIZES[-1]} x "
                         f"{PAPER_DATASETS} datasets")
-    p.add_argument("--sizes", type=argtypes.count, nargs="+", default=None, help="training-set sizes [NARX samples] "
-                   "(overrides the grid's)")
+    p.add_argument("--sizes", type=argtypes.positive_int, nargs="+", default=None,
+                   help="training-set sizes [NARX samples] (overrides the grid's)")
     p.add_argument("--datasets", "--replicas", dest="datasets", type=argtypes.count, default=None,
                    help="datasets per size (overrides the grid's)")
     p.add_argument("--models", nargs="+", default=list(KINDS), choices=KINDS)

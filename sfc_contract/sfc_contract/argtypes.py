@@ -70,3 +70,6 @@ def float_in(lo: float, hi: float):
 seed = int_in(0, 2**32 - 1)
 #: a count of something that must happen at least once
 count = int_in(1, 10**9)
+#: a positive integer with no bound of its own (what it costs is checked where it is known: the
+#: disk a case-study-2 grid needs)
+positive_int = int_in(1, 2**63 - 1)
