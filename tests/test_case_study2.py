@@ -178,7 +178,7 @@ def test_bad_input_gives_one_line_and_exit_2_without_working(tmp_path):
     assert not os.path.exists(tmp_path / "b" / "data")
     # nonsense
     one_line_exit_2(sweep(tmp_path / "c", "--sizes", "0"), "argument --sizes: '0': must be in 1 ..")
-    one_line_exit_2(sweep(tmp_path / "c", "--datasets", "0"), "--datasets must be >= 1")
+    one_line_exit_2(sweep(tmp_path / "c", "--datasets", "0"), "argument --datasets/--replicas: '0': must be in 1 ..")
     one_line_exit_2(sweep(tmp_path / "c", "--inject-failure", "train:300"), "--inject-failure")
     one_line_exit_2(sweep(tmp_path / "c", "--scenario", "no_such_scenario"), "no_such_scenario")
     (tmp_path / "d").mkdir()
