@@ -52,6 +52,10 @@ OPEN_LOOP_LOCKSTEP_TIMEOUT_S = 180.0
 #: mpc mapping sets one: 0 = none. The plant's clock waits for every answer, so a deadline would
 #: only turn slow solves into fallbacks when the machine is loaded (a result depending on the load)
 NO_DEADLINE_S = 0.0
+#: the longest run, in plant steps (warm-up + control): ~1.6 years of plant time at 50 s a step,
+#: a bag of about 1.4 GB; a longer one is a typo (``--steps 2000000000``) that would start and die
+#: when the disk or the memory is full. The plant's max_steps and the experiment API refuse more.
+MAX_RUN_STEPS = 1_000_000
 STARTUP_TIMEOUT_S = 120.0
 STARTUP_SETTLE_S = 1.0
 EXIT_LINGER_S = 1.0

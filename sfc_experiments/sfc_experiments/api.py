@@ -32,7 +32,7 @@ import time
 from typing import Optional
 
 from sfc_contract import paths
-from sfc_contract.graph import NO_DEADLINE_S
+from sfc_contract.graph import MAX_RUN_STEPS, NO_DEADLINE_S
 from sfc_contract.scenario import Scenario, load_scenario
 
 from .errors import ConfigError
@@ -126,10 +126,6 @@ def check_request(request: RunRequest, scenario: Optional[Scenario] = None) -> N
         raise ConfigError(f"--out {out}: exists ({what}); choose another --out")
 
 
-#: the longest run a request may ask for, in plant steps (warm-up + control): ~1.6 years of plant
-#: time at 50 s a step, a bag of about 1.4 GB (:data:`BAG_BYTES_PER_STEP`); a longer one is a typo
-#: (``--steps 2000000000``) that would otherwise start and die when the disk or the memory is full
-MAX_RUN_STEPS = 1_000_000
 #: what one plant step adds to a bag, measured on case study 1 (bags/examples: 200 kB / 154 steps,
 #: zstd), with a margin
 BAG_BYTES_PER_STEP = 1400

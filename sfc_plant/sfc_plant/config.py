@@ -15,6 +15,7 @@ from typing import Callable
 
 from sfc_contract.authority import MAX_ID_CHARS
 from sfc_contract.config import check_value, param, param_specs
+from sfc_contract.graph import MAX_RUN_STEPS
 from sfc_contract.narx import OUTPUT_NAMES, SAMPLE_TIME_S
 from sfc_contract.window import (
     FEED_C_IN_KGKG,
@@ -85,7 +86,8 @@ class PlantNodeConfig:
     measurement_noise_std: tuple = param(
         (0.0,) * len(OUTPUT_NAMES), "std of additive Gaussian noise per output " + ", ".join(OUTPUT_NAMES)
         + " (SI units; seeded; 0 = off)", lo=0.0)
-    max_steps: int = param(0, "advance this many samples then exit cleanly (0 = unlimited)", lo=0, hi=10**9)
+    max_steps: int = param(0, "advance this many samples then exit cleanly (0 = unlimited)", lo=0,
+                           hi=MAX_RUN_STEPS)
     startup_min_outlet_subscribers: int = param(
         0, "wait (up to startup_timeout_s) for this many outlet subscribers before publishing step 0",
         lo=0, hi=1000)
