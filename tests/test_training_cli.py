@@ -81,4 +81,7 @@ def test_cli_refuses_bad_input(tiny, tmp_path, capsys):
     p.write_text(json.dumps(art))
     assert evaluate_main(["--data", path, "--models", str(p)]) == 2
     assert "version 99" in capsys.readouterr().err
-    assert generate_main(["--out", str(tmp_path / "g.npz"), "--samples", "0"]) == 2
+    with pytest.raises(SystemExit) as stop:             # refused while parsing (sfc_contract.argtypes)
+        generate_main(["--out", str(tmp_path / "g.npz"), "--samples", "0"])
+    assert stop.value.code == 2 and "--samples" in capsys.readouterr().err
+    assert not (tmp_path / "g.npz").exists()
