@@ -11,13 +11,13 @@
 What is stored (default tests/support/mpc_reference.json), with the digest of each shipped
 artifact so that a retrained model is reported instead of compared:
 
-* the benchmark sequence (``sfc_mpc_node.mpc.bench.closed_loop_states``, 20 states per kind, NN /
+* the benchmark sequence (``sfc_bench.mpc.closed_loop_states``, 20 states per kind, NN /
   CQR / BLL), for the economic objective (``bench``) and the tracking one (``bench_tracking``):
   every NARX state and Ipopt's warm-started solution of it (first move u0, cost, iterations), the
   reference (recorded with ``solver: ipopt``, MultiStageMpc).  ``check`` re-solves the STORED
   states in the same order with the same warm start by the configured solver (default: the
   condensed SQP), so both solvers see identical inputs;
-* case study 1 in process (``sfc_cli.inprocess.run_inprocess``, 150 steps, CQR): the applied
+* case study 1 in process (``sfc_experiments.inprocess.run_inprocess``, 150 steps, CQR): the applied
   setpoints and the cost of every step.  A closed loop feeds every solution back, so ``check``
   compares the whole trajectory.
 
@@ -41,7 +41,7 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 for _sub in ("sfc_contract", "sfc_ros", "sfc_plant", "sfc_estimator", "sfc_mpc_node", "sfc_cli", "sfc_experiments",
-             "bags"):
+             "bags", "sfc_bench"):
     sys.path.insert(0, os.path.join(ROOT, _sub))
 
 DEFAULT_REF = os.path.join(ROOT, "tests", "support", "mpc_reference.json")
@@ -73,8 +73,9 @@ def _window():
 
 def bench_sequence(kind: str, objective: str = "economic") -> dict:
     """Ipopt's optima (the reference) along the benchmark sequence."""
+    from sfc_bench.mpc import closed_loop_states, load_model
+
     from sfc_mpc_node.mpc import MpcConfig, MultiStageMpc
-    from sfc_mpc_node.mpc.bench import closed_loop_states, load_model
     art, _ = load_model(kind)
     mpc = MultiStageMpc.from_artifact(art, MpcConfig(deadline_s=DEADLINE_S, solver="ipopt", objective=objective))
     states, sols, _ = closed_loop_states(art, mpc, N_STATES)
@@ -88,9 +89,10 @@ def bench_sequence(kind: str, objective: str = "economic") -> dict:
 
 def resolve_sequence(kind: str, ref: dict, config=None):
     """Our solutions of the stored states, warm-started in order (u0 (n, 3), cost (n,), iterations)."""
+    from sfc_bench.mpc import load_model
+
     from sfc_contract.narx import NarxState
     from sfc_mpc_node.mpc import MpcConfig, build_mpc
-    from sfc_mpc_node.mpc.bench import load_model
     art, _ = load_model(kind)
     mpc = build_mpc(art, config or MpcConfig(deadline_s=DEADLINE_S))
     u0, cost, iters, used = [], [], [], []
@@ -112,9 +114,9 @@ def case_study_1(solver: str = None, tol: float = None) -> dict:
     import re
     import tempfile
 
-    from sfc_cli.inprocess import run_inprocess
     from sfc_contract import paths
     from sfc_contract.scenario import load_scenario
+    from sfc_experiments.inprocess import run_inprocess
     text = paths.bringup_file("config", "mpc.yaml").read_text()
     text, n = re.subn(r"^(\s*deadline_s:)\s*[0-9.eE+-]+", rf"\g<1> {DEADLINE_S}", text, flags=re.M)
     assert n == 1, "mpc.yaml: no deadline_s"

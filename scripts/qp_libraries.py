@@ -9,7 +9,7 @@ The condensed SQP (``sfc_mpc_node.mpc.sqp``) solves one QP per iteration,
 
 by its own dual active-set method (``sfc_mpc_node.mpc.qp``), warm-started with the last
 iteration's multipliers and working set.  This script records every QP of the benchmark sequence
-(``sfc_mpc_node.mpc.bench.closed_loop_states``, the controller's warm start along it), then solves
+(``sfc_bench.mpc.closed_loop_states``, the controller's warm start along it), then solves
 each again with every library solver installed, in the slack form they all take,
 
     min 1/2 d'Hd + g'd + pen * sum s   s.t.  A d - s <= b,  s >= 0,  lo <= d <= hi,
@@ -36,7 +36,7 @@ import time
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-for _sub in ("sfc_contract", "sfc_mpc_node"):
+for _sub in ("sfc_contract", "sfc_mpc_node", "sfc_bench"):
     sys.path.insert(0, os.path.join(ROOT, _sub))
 
 J_TOL = 1e-6

@@ -23,7 +23,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 RESULTS = ROOT / "docs" / "bench_results.csv"
-#: the results file's columns (sfc_cli.bench.COLUMNS writes them; the test checks both agree)
+#: the results file's columns (sfc_bench.runner.COLUMNS writes them; the test checks both agree)
 COLUMNS = ("figure", "value", "unit", "module", "commit", "date", "load_avg", "source")
 BEGIN = re.compile(r"<!-- figures:begin ([a-z0-9_]+) -->")
 END = "<!-- figures:end -->"

@@ -17,8 +17,6 @@
   <exec_depend>python3-casadi</exec_depend>
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-threadpoolctl</exec_depend>
-  <!-- the benchmark's reference implementation (sfc_mpc_node.mpc.dompc_ref) -->
-  <exec_depend>python3-do-mpc</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

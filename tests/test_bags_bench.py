@@ -1,11 +1,10 @@
-"""The recorder benchmark (sfc_cli.bench_bags): OutletMeasurement at 1000 msg/s from the publisher
+"""The recorder benchmark (sfc_bench.bags): OutletMeasurement at 1000 msg/s from the publisher
 process into the recorder process, nothing lost, nothing duplicated, in order (a 3 s run by default,
 the 30 s one of the issue is the slow test). The rates are the benchmark's figures, not asserted."""
 from __future__ import annotations
 
 import pytest
-
-from sfc_cli.bench_bags import measure, run
+from sfc_bench.bags import measure, run
 
 pytestmark = pytest.mark.ros
 

@@ -1,4 +1,4 @@
-"""The soak benchmark (sfc_cli.bench_soak) in its quick form: 100 control steps of the soak_24h
+"""The soak benchmark (sfc_bench.soak) in its quick form: 100 control steps of the soak_24h
 scenario with CQR through the graph, RSS sampled per process into a CSV beside the bag, no miss,
 the bag complete. Memory figures are the benchmark's, not asserted here."""
 from __future__ import annotations
@@ -11,7 +11,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 
 def test_quick_soak_reports_rss_curve_no_miss_complete_bag(tmp_path, ros_domain):
-    from sfc_cli.bench_soak import NODES, measure
+    from sfc_bench.soak import NODES, measure
 
     res = measure(True, workdir=str(tmp_path), domain_id=ros_domain, sample_s=1.0)
     assert res["misses"] == 0 and res["complete"], res

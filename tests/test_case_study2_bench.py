@@ -1,4 +1,4 @@
-"""The case-study-2 benchmark (sfc_cli.bench_sweep, one of `sfc bench`'s modules) runs and reports
+"""The case-study-2 benchmark (sfc_bench.sweep, one of `sfc bench`'s modules) runs and reports
 its figures; nothing here asserts a speed."""
 import math
 
@@ -12,9 +12,10 @@ QUICK = {"sweep_closed_loops_per_hour_1w", "sweep_closed_loops_per_hour_2w", "cl
 
 @pytest.mark.slow
 def test_bench_sweep_reports_its_figures(ros_available):
-    from sfc_cli import bench, bench_sweep
+    from sfc_bench import runner as bench
+    from sfc_bench import sweep as bench_sweep
 
-    assert "sfc_cli.bench_sweep" in bench.MODULES
+    assert "sfc_bench.sweep" in bench.MODULES
     rows = bench_sweep.run(quick=True)
     assert {name for name, _, _ in rows} == QUICK          # the default grid only without --quick
     for name, value, unit in rows:

@@ -38,5 +38,5 @@ def test_subcommand_help(name):
 def test_bench_lists_modules():
     out = sfc("bench", "--list")
     assert out.returncode == 0
-    assert "sfc_plant.sim.bench" in out.stdout
-    assert "sfc_cli.bench_graph" in out.stdout       # the node graph's figures, realtime_factor_achieved too
+    assert "sfc_bench.plant_sim" in out.stdout
+    assert "sfc_bench.graph" in out.stdout       # the node graph's figures, realtime_factor_achieved too

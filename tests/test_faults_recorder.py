@@ -32,7 +32,7 @@ def one_line_errors(text: str) -> list[str]:
 def test_recorder_keeps_every_message_under_a_setpoint_flood(tmp_path, ros_domain):
     """sfc run's graph (plant, estimator, CQR MPC, recorder) while another publisher sends 5000
     setpoints a second: every step's messages of the three nodes are in the bag."""
-    from sfc_cli.bench_bags import measure_flood
+    from sfc_bench.bags import measure_flood
 
     res = measure_flood(10, domain_id=ros_domain, workdir=str(tmp_path))
     assert res["flood_published"] > 5000, res           # the flood really ran, for seconds
@@ -44,7 +44,7 @@ def test_recorder_keeps_every_authorized_sample_when_the_flood_takes_the_control
     loaded machine): every step's messages of the three nodes are still in the bag (the recorder's
     reliable readers keep all: a foreign writer cannot evict the MPC's sample; with keep-last 1000
     the genuine setpoint of a step was lost and sfc run ended 'incomplete')."""
-    from sfc_cli.bench_bags import measure_flood
+    from sfc_bench.bags import measure_flood
 
     # the stall from step 0 on, in a run that goes on for seconds after it (~14 steps a second here):
     # what is checked is a stall mid-run, not one the run ends in

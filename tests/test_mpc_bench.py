@@ -5,10 +5,10 @@ import math
 
 import numpy as np
 import pytest
+from sfc_bench.mpc import closed_loop_states, run
 from support.artifacts import random_artifact
 
 from sfc_mpc_node.mpc import MpcConfig, MultiStageMpc
-from sfc_mpc_node.mpc.bench import closed_loop_states, run
 from sfc_mpc_node.surrogate import build_casadi
 
 
@@ -24,7 +24,7 @@ def test_bench_quick_nn_reports_figures():
 @pytest.mark.parametrize("kind", ["cqr", "bll"])
 @pytest.mark.filterwarnings("ignore::FutureWarning:casadi")   # casadi 3.8 notice about numpy use inside do-mpc
 def test_dompc_reaches_the_same_optimum(kind):
-    from sfc_mpc_node.mpc.dompc_ref import DoMpcReference
+    from sfc_bench.dompc_ref import DoMpcReference
     art = random_artifact(kind, seed=7)
     cfg = MpcConfig(horizon=8)
     mpc = MultiStageMpc.from_artifact(art, cfg)

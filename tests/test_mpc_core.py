@@ -151,7 +151,7 @@ def test_infeasible_start_is_handled_by_the_soft_constraint(models):
 def test_warm_start_reduces_iterations(models):
     """Along a closed-loop-like sequence (w_cryst step, noisy outputs) the shifted primal-dual
     warm start needs fewer iterations in total than cold starts from the same states."""
-    from sfc_mpc_node.mpc.bench import closed_loop_states
+    from sfc_bench.mpc import closed_loop_states
     art, mpc = models["cqr"]
     mpc.reset()
     states, warm, _ = closed_loop_states(art, mpc, 8, seed=1, start_ml_min=(20.0, 600.0, 20.0))

@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sfc_bench.mpc import closed_loop_states, load_model
 
 from sfc_contract.narx import NarxState
 from sfc_mpc_node.mpc import MpcConfig, MpcController, MultiStageMpc, SqpMpc, build_mpc
 from sfc_mpc_node.mpc import sqp_kernels as K
-from sfc_mpc_node.mpc.bench import closed_loop_states, load_model
 from sfc_mpc_node.mpc.qp import box_qp, box_qp_np, solve_soft_box_qp
 from sfc_mpc_node.mpc.transcription import I_D90
 
@@ -200,7 +200,7 @@ def test_same_optimum_as_ipopt_along_the_closed_loop(artifacts, kind, objective)
 
 def _hard_state(art, sq, q_frac, w):
     u = np.concatenate([sq.u_lo + q_frac * sq.u_rng, [w]])
-    from sfc_mpc_node.mpc.bench import steady_state
+    from sfc_bench.mpc import steady_state
     return NarxState(y_history=steady_state(art, u), u_history=np.tile(u, (4, 1)), w_cryst=w)
 
 

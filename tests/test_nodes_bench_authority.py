@@ -1,4 +1,4 @@
-"""The command authority benchmark (sfc_cli.bench_authority, one of `sfc bench`'s modules) runs and
+"""The command authority benchmark (sfc_bench.authority, one of `sfc bench`'s modules) runs and
 reports its figures; nothing here asserts a speed."""
 import math
 
@@ -17,7 +17,7 @@ REMOTE_FIGURES = {"lockstep_signed_all_pinned_steps_per_10s", "flood_inputs_lock
 
 
 def _remote_or_skip():
-    from sfc_cli import bench_authority
+    from sfc_bench import authority as bench_authority
 
     try:
         bench_authority.remote_placement()
@@ -39,9 +39,10 @@ LOCKSTEP_TIMEOUT_S = 10.0
 
 @pytest.mark.slow
 def test_bench_authority_reports_its_figures(ros_available):
-    from sfc_cli import bench, bench_authority
+    from sfc_bench import authority as bench_authority
+    from sfc_bench import runner as bench
 
-    assert "sfc_cli.bench_authority" in bench.MODULES
+    assert "sfc_bench.authority" in bench.MODULES
     try:
         bench_authority.remote_placement()
         expected = FIGURES | REMOTE_FIGURES
@@ -58,7 +59,7 @@ def test_bench_authority_reports_its_figures(ros_available):
 def test_flooded_signed_lockstep_completes_every_step(ros_available, ros_domain, rate):
     """The benchmark's flooded loop itself: every step answered by the signing responder, the
     rogue's setpoints refused, none applied."""
-    from sfc_cli import bench_authority
+    from sfc_bench import authority as bench_authority
 
     r = bench_authority.measure(30, rogue="valid", domain_id=ros_domain, rate_hz=rate,
                                 lockstep_timeout_s=LOCKSTEP_TIMEOUT_S)
@@ -70,7 +71,7 @@ def test_flooded_signed_lockstep_completes_every_step(ros_available, ros_domain,
 def test_input_flooded_all_signed_lockstep_completes_every_step(ros_available, ros_domain, rate):
     """The benchmark's input-flooded loop: every loop message signed and verified, forged outlet and
     state samples from two rogues; every step answered, none missed."""
-    from sfc_cli import bench_authority
+    from sfc_bench import authority as bench_authority
 
     r = bench_authority.measure(30, input_flood=True, domain_id=ros_domain, rate_hz=rate,
                                 lockstep_timeout_s=LOCKSTEP_TIMEOUT_S)
@@ -83,7 +84,7 @@ def test_input_flood_from_another_host_completes_every_step(ros_available, ros_d
     """The input flood as from another host (the benchmark's flood_inputs_lockstep_ratio): the rogues in
     their own network namespace and on their own CPU, the loop's nodes in the other; every step
     answered, none missed, the forged samples sent."""
-    from sfc_cli import bench_authority
+    from sfc_bench import authority as bench_authority
 
     _remote_or_skip()
     r = bench_authority.measure(30, input_flood=True, domain_id=ros_domain, rate_hz=rate,
@@ -100,14 +101,14 @@ def test_input_flood_from_another_host_completes_every_step(ros_available, ros_d
 
 
 def test_measure_refuses_an_unknown_attacker_placement():
-    from sfc_cli import bench_authority
+    from sfc_bench import authority as bench_authority
 
     with pytest.raises(ValueError, match="attacker 'elsewhere'"):
         bench_authority.measure(1, attacker="elsewhere")
 
 
 def test_sign_and_verify_cost_is_measured():
-    from sfc_cli import bench_authority
+    from sfc_bench import authority as bench_authority
 
     sign_us, verify_us = bench_authority.sign_verify_cost_us(200)
     assert sign_us > 0 and verify_us > 0

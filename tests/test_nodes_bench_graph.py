@@ -1,4 +1,4 @@
-"""The node-graph benchmark (sfc_cli.bench_graph, one of `sfc bench`'s modules) runs and reports
+"""The node-graph benchmark (sfc_bench.graph, one of `sfc bench`'s modules) runs and reports
 its figures. What the figures are worth is the benchmark's business, not a test's: nothing here
 asserts a speed."""
 import math
@@ -12,9 +12,10 @@ FIGURES = {"lockstep_steps_per_10s", "lockstep_misses", "realtime_factor_target"
 
 @pytest.mark.slow
 def test_bench_graph_reports_its_figures(ros_available):
-    from sfc_cli import bench, bench_graph
+    from sfc_bench import graph as bench_graph
+    from sfc_bench import runner as bench
 
-    assert "sfc_cli.bench_graph" in bench.MODULES
+    assert "sfc_bench.graph" in bench.MODULES
     rows = bench_graph.run(quick=True)
     assert {name for name, _, _ in rows} == FIGURES
     for name, value, unit in rows:
@@ -26,7 +27,7 @@ def test_bench_graph_reports_its_figures(ros_available):
 
 def test_lockstep_run_completes_every_step_without_a_miss(ros_available, ros_domain):
     """The benchmark's loop itself: every step answered (instant responder), none refused."""
-    from sfc_cli import bench_graph
+    from sfc_bench import graph as bench_graph
 
     r = bench_graph.measure(30, domain_id=ros_domain)
     assert r["steps"] == 30 and r["misses"] == 0 and r["refused"] == 0, r

@@ -378,7 +378,7 @@ def test_realtime_mode_free_runs(ros_available, graph, steady_file):
     """Realtime mode: the plant advances on its own, publishing samples in order, sample stamps
     50 s apart, /clock interpolated between them, applying the latest setpoint. The speed it
     achieves is only required to be a real, positive ratio of sim to wall time (the figure itself
-    is the benchmark's realtime_factor_achieved, sfc_cli.bench_graph)."""
+    is the benchmark's realtime_factor_achieved, sfc_bench.graph)."""
     from sfc_interfaces.msg import OutletMeasurement
 
     pr = standard_probe(graph.domain_id)

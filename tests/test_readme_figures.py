@@ -1,5 +1,5 @@
 """README's tables of figures are rendered from the committed results file docs/bench_results.csv
-(scripts/render_readme.py), which ``sfc bench`` writes and merges (sfc_cli.bench): README and the
+(scripts/render_readme.py), which ``sfc bench`` writes and merges (sfc_bench.runner): README and the
 file agree, a disagreement fails, and a run of some benchmarks updates only their figures."""
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from conftest import ROOT
 
-from sfc_cli import bench
+from sfc_bench import runner as bench
 
 README = Path(ROOT) / "README.md"
 RESULTS = Path(ROOT) / "docs" / "bench_results.csv"

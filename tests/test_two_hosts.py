@@ -161,7 +161,8 @@ def test_lockstep_loop_across_the_link_each_node_in_its_namespace(ros_domain, di
     process in its side's namespace with UDPv4 only and the shipped profile read without error;
     discovery by multicast on the subnet or by static unicast peers. The UDP ports the nodes bind
     are those of the RTPS port formula (docs/deployment.md)."""
-    from sfc_cli.bench_graph import PLANT_COMMON, _plant_report
+    from sfc_bench.graph import PLANT_COMMON, _plant_report
+
     from sfc_ros.launcher import Graph
 
     logs = tempfile.mkdtemp(prefix="sfc-two-hosts-")
@@ -400,7 +401,8 @@ def test_host_a_killed_host_b_sees_the_plant_leave(ros_domain):
     lease runs out; the estimator and the responder keep waiting and stop cleanly (exit 0)."""
     import threading
 
-    from sfc_cli.bench_graph import PLANT_COMMON
+    from sfc_bench.graph import PLANT_COMMON
+
     from sfc_ros.launcher import Graph
 
     logs = tempfile.mkdtemp(prefix="sfc-two-hosts-kill-a-")

@@ -49,7 +49,7 @@ sfc_open_loop:
     safe_q_pm_m3s: 3.3333333333333335e-07   # 20 mL/min
     safe_q_tm_m3s: 1.0e-05                  # 600 mL/min
     safe_q_air_m3s: 3.3333333333333335e-07  # 20 mL/min
-    # --- solver (defaults: the fastest robust configuration measured by sfc_mpc_node.mpc.bench)
+    # --- solver (defaults: the fastest robust configuration measured by sfc_bench.mpc)
     solver: sqp                             # sqp (condensed SQP, Ipopt its fallback) | ipopt | sqpmethod | fatrop (needs shooting: chain)
     sqp_max_iter: 30                        # condensed SQP: iterations per solve before the Ipopt fallback
     sqp_tol: 1.0e-4                         # condensed SQP: converged when no scaled flow moves more in a step

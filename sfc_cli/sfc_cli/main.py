@@ -22,13 +22,13 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("sfc_bags.cli:replay_main", "play a recorded bag back onto its topics"),
     "analyze": ("sfc_cli.analyze:main", "turn a bag into tables, figures and control KPIs"),
     "repair": ("sfc_bags.repair:main", "rewrite a killed (truncated) bag into a complete one"),
-    "bench": ("sfc_cli.bench:main", "run the benchmarks and print 'name: value unit' lines"),
+    "bench": ("sfc_bench.runner:main", "run the benchmarks and print 'name: value unit' lines"),
     "operator": ("sfc_cli.operator:main", "operator commands to a running plant (sfc operator mode manual --key FILE)"),
     "sweep": ("sfc_cli.sweep:main", "run a closed-loop case study for several models and tabulate it"),
 }
 
 #: the plain Python packages of the checkout (not ROS packages: not in sfc_contract.paths.SOURCE_DIRS)
-PLAIN_PACKAGES = ("sfc_experiments", "sfc_cli")
+PLAIN_PACKAGES = ("sfc_experiments", "sfc_cli", "sfc_bench")
 
 
 def _source_root() -> str:

@@ -93,16 +93,6 @@ def scenario_from_args(args) -> Scenario:
                                   mpc_solver=getattr(args, "mpc_solver", None)))
 
 
-def run_closed_loop(args) -> dict:
-    """The experiment of an ``sfc run`` command line without the analysis' figures, as a dict
-    (bag, wall_s, exit_codes, logs, scenario, keyring, verdict). For the benchmarks
-    (sfc_cli.bench_sweep) that still take an argparse namespace; everything else calls
-    sfc_experiments.run_experiment with a RunRequest."""
-    res = run_experiment(request_from_args(args, analyze=False))
-    return {"bag": res.bag, "wall_s": res.wall_s, "exit_codes": res.exit_codes, "logs": res.logs,
-            "scenario": res.scenario, "keyring": res.keyring, "verdict": res.verdict}
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default=DEFAULT_SCENARIO,
                         help="scenario name (sfc_bringup/scenarios/<name>.yaml) or YAML path "

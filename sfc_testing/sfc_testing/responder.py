@@ -1,6 +1,6 @@
 """An instant responder: answers every outlet measurement (or NARX state) with a fixed setpoint.
 
-Used by the lockstep benchmark (sfc_cli.bench_graph) and the topic-level tests as the fastest
+Used by the lockstep benchmark (sfc_bench.graph) and the topic-level tests as the fastest
 possible "controller"; also handy for a manual open-loop run:
 
     responder --ros-args -p trigger:=narx_state -p q_tm_m3s:=1e-5

@@ -26,7 +26,7 @@ Transcriptions (``shooting``):
     chain (:mod:`.chain`; the layout fatrop takes), structured derivatives as ``multiple``.
 Solver: Ipopt + MUMPS, exact Hessian, ``mu_strategy=adaptive``, shifted primal-dual warm start
 (``warm_start_init_point``, mu_init 1e-4).  Alternatives measured during development (the
-transcription variants are also timed by ``python -m sfc_mpc_node.mpc.bench``): L-BFGS
+transcription variants are also timed by ``python -m sfc_bench.mpc``): L-BFGS
 (``hessian="limited-memory"``) does not converge within 200 iterations on this economic problem;
 ``solver="sqpmethod"`` with qrqp (exact Hessian, regularised, CasADi's generic derivatives) takes
 seconds per solve; JIT of the expanded generic-AD NLP did not finish compiling within 10 minutes

@@ -13,7 +13,6 @@
 """
 from __future__ import annotations
 
-import argparse
 import contextlib
 import io
 import logging
@@ -116,8 +115,8 @@ def loops_per_hour(n_workers: int, datasets: int) -> float:
 
 
 def closed_loop_inprocess_s() -> float:
-    from sfc_cli.inprocess import run_inprocess
     from sfc_contract.scenario import load_scenario
+    from sfc_experiments.inprocess import run_inprocess
 
     t0 = time.monotonic()
     run = run_inprocess(load_scenario("case_study_1"), "cqr")
@@ -127,17 +126,17 @@ def closed_loop_inprocess_s() -> float:
 
 
 def closed_loop_graph_s() -> float:
-    from sfc_cli.run import add_arguments, run_closed_loop
+    from sfc_experiments import RunRequest, run_experiment
     from sfc_ros.launcher import allocate_domain, release_domain
 
     domain = allocate_domain()
     tmp = tempfile.mkdtemp(prefix="sfc_bench_graph_")
     try:
-        parser = argparse.ArgumentParser()
-        add_arguments(parser)
-        args = parser.parse_args(["--model", "cqr", "--domain-id", str(domain), "--quiet"])
-        args.out = os.path.join(tmp, "bag")
-        return float(run_closed_loop(args)["wall_s"])
+        run = run_experiment(RunRequest(model="cqr", domain_id=domain, quiet=True, analyze=False,
+                                        out=os.path.join(tmp, "bag")))
+        if not run.verdict.accepted:
+            raise RuntimeError(f"closed_loop_graph_s: the run was {run.verdict.label()}")
+        return float(run.wall_s)
     finally:
         release_domain(domain)
         shutil.rmtree(tmp, ignore_errors=True)

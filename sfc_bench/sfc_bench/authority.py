@@ -1,6 +1,6 @@
 """The lockstep loop under a flood of other publishers' setpoints (the plant's command authority).
 
-Graph as ``sfc_cli.bench_graph``'s ``lockstep_steps_per_10s`` (plant in lockstep from a steady state +
+Graph as ``sfc_bench.graph``'s ``lockstep_steps_per_10s`` (plant in lockstep from a steady state +
 estimator + the instant responder answering every NARX state), but with the command authority on:
 a fresh key, the responder signs, the plant accepts only it. Then the same with sfc_testing's
 ``rogue_publisher`` flooding /sfc/setpoint at 5000 msg/s from a separate process, answering the
@@ -55,8 +55,8 @@ import tempfile
 import threading
 import time
 
+from sfc_bench.graph import PLANT_COMMON, _domain, _plant_report
 from sfc_cli import two_hosts
-from sfc_cli.bench_graph import PLANT_COMMON, _domain, _plant_report
 from sfc_contract.authority import create_key_file
 from sfc_contract.graph import plant_startup_gate
 from sfc_contract.loop_auth import provision_keyrings
@@ -286,7 +286,7 @@ def run(quick: bool = False) -> list[tuple[str, float, str]]:
         remote = True
     except RuntimeError as exc:
         remote = False
-        print(f"sfc_cli.bench_authority: the input flood from another host is not emulated here ({exc}); "
+        print(f"sfc_bench.authority: the input flood from another host is not emulated here ({exc}); "
               "its figures (flood_inputs_lockstep_*) are left out, the shared-CPU ones reported", flush=True)
     clean, flood, signed_all, input_local = [], [], [], []
     pinned, input_remote = [], []

@@ -4,7 +4,7 @@ nothing and says why.
 
 Two loops, each measured on one host and across the veth pair in the same run:
 
-* ``lockstep_steps_per_10s_*``: the graph of ``sfc_cli.bench_graph``'s ``lockstep_steps_per_10s``
+* ``lockstep_steps_per_10s_*``: the graph of ``sfc_bench.graph``'s ``lockstep_steps_per_10s``
   (plant in lockstep + estimator + sfc_testing's instant ``responder``, no MPC): the plant on host
   A, the estimator and the responder on host B; lockstep timeout 2 s. ``..._one_host`` is that
   benchmark's measurement repeated here, so that the ratios come from one machine state.
@@ -17,7 +17,7 @@ shipped Fast DDS profile (sfc_bringup/config/fastdds_two_hosts.xml) unless the n
 ``_fastdds_defaults`` (no profile: Fast DDS's 3 s heartbeat period). ``*_misses``: steps the plant
 held because no answer came within the timeout. ``two_hosts_outage_20s_*``: sfc run --two-hosts
 with the link down for 20 s mid-run: the plant's misses, the held steps in the bag, and the
-messages missing from the bag (sfc_cli.completeness, every kind and step).
+messages missing from the bag (sfc_experiments.completeness, every kind and step).
 """
 from __future__ import annotations
 
@@ -28,9 +28,9 @@ import subprocess
 import sys
 import tempfile
 
+from sfc_bench.graph import PLANT_COMMON, _plant_report
+from sfc_bench.graph import measure as measure_one_host
 from sfc_cli import two_hosts
-from sfc_cli.bench_graph import PLANT_COMMON, _plant_report
-from sfc_cli.bench_graph import measure as measure_one_host
 from sfc_contract.paths import bringup_file
 from sfc_ros.launcher import Graph, allocate_domain, release_domain
 
@@ -98,7 +98,7 @@ def closed_loop(steps: int, *extra: str, timeout_s: float = 900.0) -> dict:
 def run(quick: bool = False) -> list[tuple[str, float, str]]:
     why = two_hosts.unavailable() or ("" if two_hosts.loss_tool() else "no nftables / iptables")
     if why:
-        print(f"# sfc_cli.bench_two_hosts: skipped: {why}", flush=True)
+        print(f"# sfc_bench.two_hosts: skipped: {why}", flush=True)
         return []
     rows = []
     n = 100 if quick else 300

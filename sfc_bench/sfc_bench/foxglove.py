@@ -10,7 +10,7 @@ the share of the published messages it received (a bridge that cannot keep up lo
 samples of its subscription queue; it never holds the publisher up).
 
 ``lockstep_steps_per_10s_bridge_none`` / ``_bridge_client``: the lockstep loop of
-``sfc_cli.bench_graph`` (plant + estimator + instant responder, the same parameters) with the bridge
+``sfc_bench.graph`` (plant + estimator + instant responder, the same parameters) with the bridge
 running and subscribed to every topic, without and with a client subscribed to every channel: what
 a Foxglove viewer costs the loop (the bridge is not in the loop; it shares the machine's cores).
 Compare with ``lockstep_steps_per_10s`` of the same ``sfc bench`` run.
@@ -24,7 +24,7 @@ import subprocess
 import sys
 import tempfile
 
-from sfc_cli import bench_graph
+from sfc_bench import graph as bench_graph
 from sfc_contract.paths import bringup_file
 from sfc_ros.launcher import Graph, allocate_domain, release_domain
 

@@ -24,9 +24,9 @@ its build time from a cold and from a warm code cache, and the tree as one stage
 difference of its optimum from Ipopt's default over the states.  ``--variants`` picks some of
 them.  docs/mpc_performance.md has the figures.
 
-    python -m sfc_mpc_node.mpc.bench [--quick] [--kinds cqr,bll] [--variants chain,fatrop]
-    python -m sfc_mpc_node.mpc.bench --chain-qp [--kinds cqr]   # hpipm vs Ipopt on a chain-sized QP
-    python -m sfc_mpc_node.mpc.bench --stage-order [--kinds cqr]  # the tree's NLP permuted into stage order
+    python -m sfc_bench.mpc [--quick] [--kinds cqr,bll] [--variants chain,fatrop]
+    python -m sfc_bench.mpc --chain-qp [--kinds cqr]   # hpipm vs Ipopt on a chain-sized QP
+    python -m sfc_bench.mpc --stage-order [--kinds cqr]  # the tree's NLP permuted into stage order
 """
 from __future__ import annotations
 
@@ -44,12 +44,11 @@ import numpy as np
 from sfc_contract import paths
 from sfc_contract.narx import NarxState, regressor
 from sfc_contract.units import ml_min_to_m3s
-
-from ..surrogate import build_casadi, load_artifact
-from ..surrogate.artifact import KINDS
-from . import build_mpc, codegen
-from .config import MpcConfig
-from .problem import MultiStageMpc
+from sfc_mpc_node.mpc import build_mpc, codegen
+from sfc_mpc_node.mpc.config import MpcConfig
+from sfc_mpc_node.mpc.problem import MultiStageMpc
+from sfc_mpc_node.surrogate import build_casadi, load_artifact
+from sfc_mpc_node.surrogate.artifact import KINDS
 
 REL_TOL = 1e-4          # objective agreement with do-mpc (relative)
 U_TOL = 2e-3            # first-input agreement with do-mpc (fraction of the operating window)
@@ -176,7 +175,7 @@ def same_optimum(a, b, win) -> Tuple[float, float]:
 
 def bench_kind(kind: str, n_states: int, with_dompc: bool, log=print,
                variants=()):
-    from .dompc_ref import DoMpcReference
+    from sfc_bench.dompc_ref import DoMpcReference
     art, src = load_model(kind)
     cfg = MpcConfig()
     win = np.array(cfg.bounds()[1]) - np.array(cfg.bounds()[0])
@@ -360,7 +359,7 @@ def stage_order_main(kinds, n_states: int = 20, repeats: int = 3) -> int:
     """Does the variable order alone matter to Ipopt + MUMPS?  The default NLP and the same NLP
     permuted into stage order (chain.stage_order, no copies) solved from the SAME inputs (those of
     the default's warm-started benchmark sequence), interleaved; CPU ms median, min over repeats."""
-    from .chain import permuted_solver, stage_order
+    from sfc_mpc_node.mpc.chain import permuted_solver, stage_order
     _quiet()
     for kind in kinds:
         art, _ = load_model(kind)
@@ -410,7 +409,7 @@ def stage_order_main(kinds, n_states: int = 20, repeats: int = 3) -> int:
 def chain_qp_main(kinds) -> int:
     """What one QP on the stacked chain costs a Riccati-based solver (the step an RTI / SQP variant
     would take per sample): hpipm against Ipopt + MUMPS on a QP of the chain's dimensions."""
-    from .chain import qp_probe
+    from sfc_mpc_node.mpc.chain import qp_probe
     for kind in kinds:
         art, _ = load_model(kind)
         stages = MultiStageMpc.from_artifact(art, MpcConfig(shooting="chain")).transcription.stages

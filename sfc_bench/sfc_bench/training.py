@@ -19,13 +19,12 @@ import time
 from typing import List, Tuple
 
 from sfc_mpc_node.surrogate.artifact import KINDS
-
-from .datagen import GenConfig, generate, plan_sizes
+from sfc_training.datagen import GenConfig, generate, plan_sizes
 
 
 def run(quick: bool = True) -> List[Tuple[str, float, str]]:
-    from .data import make_splits
-    from .models import TrainConfig, train
+    from sfc_training.data import make_splits
+    from sfc_training.models import TrainConfig, train
 
     full_cfg = GenConfig()
     n_full, _ = plan_sizes(full_cfg)

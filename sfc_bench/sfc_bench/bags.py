@@ -16,7 +16,7 @@ step the plant waits for, faked source mpc and controller id, started before the
 until it has finished; the plant's command authority refuses them). Lost = the plant's, the
 estimator's and the MPC's messages missing from the bag, by step: outlet, PSD, NARX state, the
 MPC's setpoint, applied setpoint, MPC diagnostics
-(sfc_cli.completeness and the same count for PSD and diagnostics). Also reported: the flood rate
+(sfc_experiments.completeness and the same count for PSD and diagnostics). Also reported: the flood rate
 actually offered and the share of the flood's own messages the bag kept.
 """
 from __future__ import annotations
@@ -88,10 +88,10 @@ def measure_flood(control_steps: int, rate_hz: float = FLOOD_RATE_HZ, domain_id:
     import time
 
     from sfc_bags.reader import open_bag
-    from sfc_cli.completeness import check_bag
     from sfc_contract.authority import fresh_key_file
     from sfc_contract.graph import closed_loop_graph
     from sfc_contract.scenario import load_scenario
+    from sfc_experiments.completeness import check_bag
 
     tmp = Path(workdir or tempfile.mkdtemp(prefix="sfc_bench_flood_"))
     bag = tmp / "flood_bag"

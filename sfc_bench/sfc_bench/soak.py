@@ -10,7 +10,7 @@ process is read from /proc/<pid>/status every ``SAMPLE_S`` seconds and written t
 Figures: ``soak_rss_growth_mb_<node>`` = RSS at the end minus RSS once the loop runs (the median of
 the last / first three samples after step 5 is out: start-up allocations are not growth),
 ``soak_misses`` (the plant's lockstep misses, should be 0), ``soak_bag_complete`` (1 when every
-step's outlet, NARX state, setpoint and applied setpoint is in the bag, sfc_cli.completeness),
+step's outlet, NARX state, setpoint and applied setpoint is in the bag, sfc_experiments.completeness),
 ``soak_control_steps`` and ``soak_wall_s``. The full run keeps its bag and curve under
 bags/runs/soak_<time>/; the quick one removes them.
 """
@@ -48,10 +48,10 @@ def measure(quick: bool, workdir: str | None = None, domain_id: int | None = Non
             sample_s: float = SAMPLE_S) -> dict:
     """Run the soak; its figures, the curve (list of rows) and where the bag and curve are."""
     from sfc_bags.reader import open_bag
-    from sfc_cli.completeness import check_bag
     from sfc_contract.graph import closed_loop_graph
     from sfc_contract.paths import runs_dir
     from sfc_contract.scenario import load_scenario
+    from sfc_experiments.completeness import check_bag
     from sfc_testing.bagwait import metadata_counts
 
     scenario = load_scenario("soak_24h")

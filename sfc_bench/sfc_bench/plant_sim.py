@@ -1,4 +1,4 @@
-"""Benchmarks of the simulator core (registered with ``sfc bench``; also ``python -m sfc_plant.sim.bench``).
+"""Benchmarks of the simulator core (registered with ``sfc bench``; also ``python -m sfc_bench.plant_sim``).
 
 ``run(quick) -> [(name, value, unit)]``:
 
@@ -27,9 +27,8 @@ import numpy as np
 from sfc_contract.narx import WIRE_FLOW_NAMES
 from sfc_contract.units import m3s_to_ml_min
 from sfc_contract.window import FLOW_WINDOW_M3S, NOMINAL_FLOWS_M3S, NOMINAL_W_CRYST, W_CRYST_WINDOW
-
-from .params import PlantInputs, PlantParams
-from .simulator import Simulator
+from sfc_plant.sim.params import PlantInputs, PlantParams
+from sfc_plant.sim.simulator import Simulator
 
 
 def _corner(pm: int, air: int, tm: int) -> tuple:
@@ -134,7 +133,7 @@ def run(quick: bool = False) -> List[Tuple[str, float, str]]:
 def main(argv=None) -> int:
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m sfc_plant.sim.bench", description="simulator benchmarks")
+    ap = argparse.ArgumentParser(prog="python -m sfc_bench.plant_sim", description="simulator benchmarks")
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args(argv)
     for name, value, unit in run(quick=args.quick):

@@ -27,17 +27,17 @@ import traceback
 from pathlib import Path
 
 MODULES = (
-    "sfc_cli.bench_setup",
-    "sfc_plant.sim.bench",
-    "sfc_cli.bench_graph",
-    "sfc_cli.bench_two_hosts",
-    "sfc_cli.bench_authority",
-    "sfc_cli.bench_bags",
-    "sfc_cli.bench_soak",
-    "sfc_cli.bench_foxglove",
-    "sfc_cli.bench_sweep",
-    "sfc_training.bench",
-    "sfc_mpc_node.mpc.bench",
+    "sfc_bench.install",
+    "sfc_bench.plant_sim",
+    "sfc_bench.graph",
+    "sfc_bench.two_hosts",
+    "sfc_bench.authority",
+    "sfc_bench.bags",
+    "sfc_bench.soak",
+    "sfc_bench.foxglove",
+    "sfc_bench.sweep",
+    "sfc_bench.training",
+    "sfc_bench.mpc",
 )
 
 

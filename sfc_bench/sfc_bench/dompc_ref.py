@@ -34,10 +34,9 @@ import casadi as ca
 import numpy as np
 
 from sfc_contract.narx import LAG, N_U, N_Y, SAMPLE_TIME_S, NarxState
-
-from .config import MpcConfig
-from .problem import EPS_SCALE_M, I_D50, I_D90
-from .scenarios import uncertainty_mask
+from sfc_mpc_node.mpc.config import MpcConfig
+from sfc_mpc_node.mpc.problem import EPS_SCALE_M, I_D50, I_D90
+from sfc_mpc_node.mpc.scenarios import uncertainty_mask
 
 
 def _quiet_import():
