@@ -40,7 +40,7 @@ def records(out_dir) -> dict:
 def code_unchanged(start: dict) -> None:
     """The tasks' sources did not change while the test ran (the keys and the manifest hold their
     digests: an edit in the working tree between two invocations makes them other tasks)."""
-    from sfc_cli.cs2_code import code_digests
+    from sfc_case_study2.digests import code_digests
 
     now = code_digests()
     changed = [k for k in ("generate", "train", "run") if now[k] != start[k]]
@@ -58,8 +58,8 @@ def one_line_exit_2(proc, *needles):
 
 
 def test_tiny_sweep_on_a_local_cluster_reports_failures_and_resumes(tmp_path):
-    from sfc_cli.cs2_code import code_digests, dataset_seed, model_seed
-    from sfc_cli.cs2_results import COLUMNS
+    from sfc_case_study2.digests import code_digests, dataset_seed, model_seed
+    from sfc_case_study2.results import COLUMNS
 
     start = code_digests()
     out = tmp_path / "cs2"
@@ -101,7 +101,7 @@ def test_tiny_sweep_on_a_local_cluster_reports_failures_and_resumes(tmp_path):
     assert prov["seed"] == int(ok["dataset_seed"]) and prov["n_narx_samples"] >= int(ok["size"])
     with open(store / ok["artifact"]) as fh:
         art = json.load(fh)
-    from sfc_cli.cs2_code import file_sha256
+    from sfc_case_study2.digests import file_sha256
 
     assert art["provenance"]["dataset_sha256"] == file_sha256(store / ok["dataset"])
     assert art["training"]["seed"] == int(ok["model_seed"]) and art["kind"] == "cqr"
@@ -212,8 +212,7 @@ def test_a_worker_without_the_project_is_refused_before_any_task(tmp_path):
 @pytest.mark.slow
 def test_a_scheduler_without_workers_is_refused_after_the_wait(tmp_path):
     from distributed import LocalCluster
-
-    from sfc_cli.cs2_cluster import WORKER_WAIT_S
+    from sfc_case_study2.cluster import WORKER_WAIT_S
 
     with LocalCluster(n_workers=0, dashboard_address=":0", processes=True) as cluster:
         t0 = time.monotonic()
@@ -305,7 +304,7 @@ def test_graph_sweep_gives_the_inprocess_results(tmp_path):
 
 def test_store_on_a_non_local_fsspec_file_system(tmp_path):
     """The Store's remote branch (pipe / put / get through fsspec), on fsspec's in-memory file system."""
-    from sfc_cli.cs2_store import Store
+    from sfc_case_study2.store import Store
 
     st = Store("memory://sfc-cs2-test")
     assert not st.local and st.free_bytes() is None
@@ -333,11 +332,12 @@ def test_store_on_a_non_local_fsspec_file_system(tmp_path):
 def test_the_tasks_on_an_fsspec_memory_store(tmp_path):
     """generate -> train -> run called as the workers call them, on a non-local store (fsspec memory
     file system, this process): artifacts and records land there, a second call is a cache hit."""
-    from sfc_cli import case_study2 as cs2
-    from sfc_cli.cs2_code import code_digests, file_sha256
-    from sfc_cli.cs2_plan import plan, resolve
-    from sfc_cli.cs2_store import Store
-    from sfc_cli.cs2_tasks import TASKS
+    from sfc_case_study2.digests import code_digests, file_sha256
+    from sfc_case_study2.plan import plan, resolve
+    from sfc_case_study2.store import Store
+    from sfc_case_study2.tasks import TASKS
+
+    from sfc_case_study2 import cli as cs2
     from sfc_cli.run import scenario_from_args
 
     url = "memory://sfc-cs2-pipeline"
@@ -360,8 +360,8 @@ def test_the_tasks_on_an_fsspec_memory_store(tmp_path):
 
 
 def test_seeds_are_distinct_per_size_dataset_and_model():
-    from sfc_cli.cs2_code import dataset_seed, model_seed
-    from sfc_cli.cs2_plan import PAPER_SIZES
+    from sfc_case_study2.digests import dataset_seed, model_seed
+    from sfc_case_study2.plan import PAPER_SIZES
 
     ds = {dataset_seed(n, r) for n in PAPER_SIZES for r in range(10)}
     assert len(ds) == 240
@@ -373,7 +373,7 @@ def test_seeds_are_distinct_per_size_dataset_and_model():
 
 
 def test_client_side_of_the_sweep_does_not_import_torch():
-    code = ("import sys; sys.path[:0] = [%r, %r]; import sfc_cli.case_study2, sfc_cli.cs2_worker; "
+    code = ("import sys; sys.path[:0] = [%r, %r]; import sfc_case_study2.cli, sfc_case_study2.worker; "
             "print('torch' in sys.modules)" % (os.path.join(ROOT, "sfc_cli"), os.path.join(ROOT, "sfc_experiments")))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.stdout.strip() == "False", out.stdout + out.stderr

@@ -1,4 +1,4 @@
-"""Case study 2's cache keys follow the code a task can import (sfc_cli.cs2_code): on a copy of the
+"""Case study 2's cache keys follow the code a task can import (sfc_case_study2.digests): on a copy of the
 checkout, editing a file a task imports changes that task's code digest (and so its content key),
 editing a file it never imports changes nothing; a new import brings a file in."""
 from __future__ import annotations
@@ -8,8 +8,7 @@ from pathlib import Path
 
 import pytest
 from conftest import ROOT
-
-from sfc_cli.cs2_code import code_digests, code_files, dataset_key, task_files
+from sfc_case_study2.digests import code_digests, code_files, dataset_key, task_files
 
 KINDS = ("generate", "train", "run", "graph")
 

@@ -281,7 +281,8 @@ def test_the_cli_has_no_second_copy_of_the_model_kinds():
     out = subprocess.run(["git", "grep", "-n", "-E", r"\(\"nn\", \"cqr\", \"bll\"\)|\[\"nn\", \"cqr\", \"bll\"\]",
                           "--", "sfc_cli", "sfc_experiments"], cwd=ROOT, capture_output=True, text=True).stdout
     assert out == "", out
-    from sfc_cli.cs2_code import KINDS as CS2_KINDS
+    from sfc_case_study2.digests import KINDS as CS2_KINDS
+
     from sfc_experiments import model_kinds
     from sfc_mpc_node.surrogate.artifact import KINDS
 

@@ -21,11 +21,12 @@ import shutil
 import tempfile
 import time
 
-from sfc_cli import case_study2 as cs2
-from sfc_cli.cs2_cluster import execute, machine_cores, probe_workers, submit
-from sfc_cli.cs2_code import code_digests
-from sfc_cli.cs2_plan import plan, resolve
-from sfc_cli.cs2_store import Store
+from sfc_case_study2.cluster import execute, machine_cores, probe_workers, submit
+from sfc_case_study2.digests import code_digests
+from sfc_case_study2.plan import plan, resolve
+from sfc_case_study2.store import Store
+
+from sfc_case_study2 import cli as cs2
 from sfc_cli.main import ROOT
 
 #: the fixed grid of the closed-loops-per-hour figures

@@ -28,7 +28,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 #: the plain Python packages of the checkout (not ROS packages: not in sfc_contract.paths.SOURCE_DIRS)
-PLAIN_PACKAGES = ("sfc_experiments", "sfc_cli", "sfc_bench")
+PLAIN_PACKAGES = ("sfc_experiments", "sfc_cli", "sfc_bench", "sfc_case_study2")
 
 
 def _source_root() -> str:

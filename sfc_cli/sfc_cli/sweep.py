@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     pre = argparse.ArgumentParser(prog="sfc sweep", add_help=False)
     pre.add_argument("--case-study", type=int, choices=(1, 2), default=1)
     if pre.parse_known_args(argv)[0].case_study == 2:
-        from sfc_cli.case_study2 import main as case_study2_main
+        from sfc_case_study2.cli import main as case_study2_main
 
         return case_study2_main(argv)
     parser = argparse.ArgumentParser(prog="sfc sweep", description=__doc__.splitlines()[0])

@@ -10,7 +10,7 @@ start, and when the run is over. Every way of running the loop reads this one sp
   ``nodes`` order and stops them with ``stop_last`` signalled after the others;
 * the in-process runner (``sfc_experiments.inprocess``) builds the nodes' configurations from the same
   parameter files and values and drives their ROS-free logic;
-* the sweep's tasks (``sfc_cli.cs2_tasks``) use one of the two above.
+* the sweep's tasks (``sfc_case_study2.tasks``) use one of the two above.
 
 Start-up is gated by the plant itself, so it holds however the processes are started (all at
 once by ``ros2 launch``, one after the other by ``sfc run``): it publishes step 0 only once its

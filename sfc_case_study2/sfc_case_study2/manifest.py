@@ -8,11 +8,13 @@ import subprocess
 import time
 from typing import Dict
 
-from sfc_cli.cs2_results import write_text
-from sfc_cli.cs2_tasks import versions
-from sfc_cli.main import ROOT
+from sfc_case_study2.results import write_text
+from sfc_case_study2.tasks import versions
 from sfc_contract.outputs import atomic_file
+from sfc_contract.paths import source_root
 from sfc_experiments.errors import ConfigError
+
+ROOT = str(source_root() or "")
 
 MANIFEST = "study.json"
 

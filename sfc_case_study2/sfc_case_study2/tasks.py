@@ -3,10 +3,10 @@
 Three kinds of task, each a pure function of its seeded inputs:
 
 * ``generate``: the dataset of (size, replica) -- what ``sfc generate`` does, called directly
-  (sfc_training.datagen.generate) with the seed :func:`sfc_cli.cs2_code.dataset_seed` (one
+  (sfc_training.datagen.generate) with the seed :func:`sfc_case_study2.digests.dataset_seed` (one
   process: the task graph is the parallelism);
 * ``train``: one surrogate (nn, cqr, bll) on that dataset -- what ``sfc train`` does, called
-  directly (sfc_training.cli.train_artifact) with the seed :func:`sfc_cli.cs2_code.model_seed`, in
+  directly (sfc_training.cli.train_artifact) with the seed :func:`sfc_case_study2.digests.model_seed`, in
   the worker process (a worker may import torch; the sweep's client never does);
 * ``run``: case study 1 in closed loop with that surrogate through the experiment API
   (sfc_experiments.run_experiment) -- in this process on the ROS-free cores (runner "inprocess"),
@@ -16,13 +16,13 @@ Three kinds of task, each a pure function of its seeded inputs:
 No command line is built and parsed again, and no output is captured: each task's log
 (``logs/<task>_<key>.log``) records the call it made, its arguments and what it gave.
 
-Every task is cached by a content key (:mod:`sfc_cli.cs2_code`), the hash of what determines its
+Every task is cached by a content key (:mod:`sfc_case_study2.digests`), the hash of what determines its
 result: sizes, seeds, the options that change the result, a digest of the source files it can
 import and the sha256 of the upstream artifact. A finished task leaves its artifact and then a small record
 (``<kind>/<key>.record.json``) in the store; the record is the mark of completion, so a task
 killed half-way leaves nothing that counts and is redone, a finished one is never redone.
 
-The store is a directory or any fsspec URL (:class:`sfc_cli.cs2_store.Store`); a task works in a
+The store is a directory or any fsspec URL (:class:`sfc_case_study2.store.Store`); a task works in a
 local scratch directory and puts its files into the store.
 """
 from __future__ import annotations
@@ -39,8 +39,8 @@ from typing import Dict, Optional
 
 import numpy as np
 
-from sfc_cli.cs2_code import GEN_OPTIONS, dataset_key, file_sha256, model_key, run_key
-from sfc_cli.cs2_store import Store
+from sfc_case_study2.digests import GEN_OPTIONS, dataset_key, file_sha256, model_key, run_key
+from sfc_case_study2.store import Store
 
 
 class TaskFailed(RuntimeError):
@@ -296,8 +296,8 @@ def versions() -> Dict[str, str]:
     return out
 
 
-def _self_check() -> None:           # pragma: no cover - for `python -m sfc_cli.cs2_tasks`
-    from sfc_cli.cs2_code import code_digests
+def _self_check() -> None:           # pragma: no cover - for `python -m sfc_case_study2.tasks`
+    from sfc_case_study2.digests import code_digests
 
     print(json.dumps({"digests": code_digests(), "versions": versions()}, indent=1))
 

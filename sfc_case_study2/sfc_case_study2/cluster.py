@@ -7,7 +7,7 @@ import os
 import sys
 from typing import Dict
 
-from sfc_cli.cs2_code import content_key
+from sfc_case_study2.digests import content_key
 from sfc_experiments.errors import ConfigError
 
 CONNECT_TIMEOUT_S = 5.0
@@ -51,7 +51,7 @@ def probe_workers(client, digests: Dict[str, str], graph: bool) -> Dict[str, dic
     """Every worker imports the project and runs the client's code (cs2_worker.probe, sent by value)."""
     import cloudpickle
 
-    from sfc_cli import cs2_worker
+    from sfc_case_study2 import worker as cs2_worker
 
     cloudpickle.register_pickle_by_value(cs2_worker)
     try:
@@ -85,7 +85,7 @@ def submit(client, p: dict, done: dict) -> dict:
     task goes as cs2_worker.run_task, pickled by value (see probe_workers)."""
     import cloudpickle
 
-    from sfc_cli import cs2_worker
+    from sfc_case_study2 import worker as cs2_worker
 
     # a copy of the function, not the module's own object: plain pickle (which distributed tries
     # first on the whole graph) refuses it, so the graph goes through cloudpickle, which sends

@@ -6,9 +6,9 @@ from typing import Dict, List
 
 import numpy as np
 
-from sfc_cli.cs2_code import KINDS, TRAIN_OPTIONS, dataset_key, dataset_seed, model_key, model_seed, run_key
-from sfc_cli.cs2_store import Store
-from sfc_cli.cs2_tasks import scenario_document
+from sfc_case_study2.digests import KINDS, TRAIN_OPTIONS, dataset_key, dataset_seed, model_key, model_seed, run_key
+from sfc_case_study2.store import Store
+from sfc_case_study2.tasks import scenario_document
 from sfc_experiments.errors import ConfigError
 
 #: the default grid: finishes here (2 cores, 2 workers) within 20 minutes (docs/case_study_2.md)

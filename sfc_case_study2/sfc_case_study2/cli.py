@@ -4,7 +4,7 @@ as a graph of tasks on Dask.
 For every dataset size N and dataset (replica) r: one dataset (seed derived from (N, r)), an NN, a CQR
 and a BLL surrogate trained on it (seeds derived from (N, r, model)), and one closed loop of case
 study 1 per model (same plant seed for all), whose control KPIs give a row of results.csv. The tasks
-(sfc_cli.cs2_tasks) run on a dask.distributed cluster: a LocalCluster sized to this machine by
+(sfc_case_study2.tasks) run on a dask.distributed cluster: a LocalCluster sized to this machine by
 default, or the one at --scheduler. Each is cached by a content key in the store (--out-dir, or any
 fsspec URL with --store), so a re-run or a crashed sweep resumes without redoing finished work;
 a failed task is reported with its seeds and its row marked, the others go on. Closed loops run on
@@ -27,10 +27,10 @@ import sys
 import time
 from typing import Dict, List, Optional
 
-from sfc_cli.cs2_cluster import connect, execute, probe_workers, submit
-from sfc_cli.cs2_code import KINDS, code_digests
-from sfc_cli.cs2_manifest import check_manifest, manifest_of, write_manifest, write_versions
-from sfc_cli.cs2_plan import (
+from sfc_case_study2.cluster import connect, execute, probe_workers, submit
+from sfc_case_study2.digests import KINDS, code_digests
+from sfc_case_study2.manifest import check_manifest, manifest_of, write_manifest, write_versions
+from sfc_case_study2.plan import (
     DEFAULT_DATASETS,
     DEFAULT_SIZES,
     PAPER_DATASETS,
@@ -40,12 +40,16 @@ from sfc_cli.cs2_plan import (
     plan,
     resolve,
 )
-from sfc_cli.cs2_results import format_table, make_rows, plot, write_csv, write_text
-from sfc_cli.cs2_store import Store
-from sfc_cli.main import ROOT
+from sfc_case_study2.results import format_table, make_rows, plot, write_csv, write_text
+from sfc_case_study2.store import Store
 from sfc_contract import argtypes
+from sfc_contract.paths import source_root
+from sfc_experiments import RunRequest, scenario_of
 from sfc_experiments.errors import ConfigError
 from sfc_experiments.exits import Exit
+
+#: the checkout (the default --out-dir and the recorded commit are relative to it)
+ROOT = str(source_root() or "")
 
 PROG = "sfc sweep --case-study 2"
 
@@ -105,11 +109,13 @@ def main(argv: Optional[List[str]] = None) -> int:
 
 
 def _main(args, t0: float) -> int:
-    from sfc_cli.run import scenario_from_args
-
     if args.scheduler and "://" not in args.scheduler:
         raise ConfigError(f"--scheduler {args.scheduler!r}: expected tcp://HOST:PORT")
-    scenario = scenario_from_args(args)          # ConfigError: the scenario or an override
+    scenario = scenario_of(RunRequest(                      # ConfigError: the scenario or an override
+        scenario=args.scenario, seed=args.seed, control_steps=args.steps, warmup_steps=args.warmup_steps,
+        lockstep_timeout_s=args.lockstep_timeout,
+        d90_max_m=None if args.d90_max_um is None else args.d90_max_um * 1e-6,
+        mpc_solver=getattr(args, "mpc_solver", None)))
     out_dir = os.path.abspath(args.out_dir)
     store_url = args.store or out_dir
     try:

@@ -1,11 +1,11 @@
 """What the case-study-2 client sends to the Dask cluster: a worker plugin that puts the checkout's
-``sfc_cli`` on the worker's import path, a probe of the worker's environment, and :func:`run_task`,
-the one function every task is submitted as.
+plain packages (``sfc_case_study2``, ``sfc_experiments``) on the worker's import path, a probe of
+the worker's environment, and :func:`run_task`, the one function every task is submitted as.
 
 The sweep pickles this module BY VALUE (cloudpickle.register_pickle_by_value), so neither the
-scheduler (which unpickles the task graph) nor a worker needs to import sfc_cli to take it: a
+scheduler (which unpickles the task graph) nor a worker needs to import this package to take it: a
 ``dask scheduler`` / ``dask worker`` started after ``source scripts/env.sh`` finds sfc_contract and
-the other packages through the built workspace, but sfc_cli is not a ROS package. Only the standard
+the other packages through the built workspace, but this one is not a ROS package. Only the standard
 library at module level; the project is imported inside the functions, on the worker.
 """
 from __future__ import annotations
@@ -19,13 +19,13 @@ REQUIRED = ("sfc_contract", "sfc_plant", "sfc_estimator", "sfc_mpc_node", "sfc_t
 
 
 #: the plain Python packages of the checkout a task imports (not on a ROS prefix path)
-PLAIN_PACKAGES = ("sfc_cli", "sfc_experiments")
+PLAIN_PACKAGES = ("sfc_case_study2", "sfc_experiments")
 
 
-def add_sfc_cli_path() -> str:
-    """Put ``<checkout>/sfc_cli`` and ``<checkout>/sfc_experiments`` on sys.path when sfc_contract
-    tells where the checkout is; the sfc_cli directory, or '' when it cannot be found (the probe
-    then says what is missing)."""
+def add_plain_paths() -> str:
+    """Put ``<checkout>/sfc_case_study2`` and ``<checkout>/sfc_experiments`` on sys.path when
+    sfc_contract tells where the checkout is; the sfc_case_study2 directory, or '' when it cannot be
+    found (the probe then says what is missing)."""
     try:
         from sfc_contract.paths import source_root
     except ImportError:
@@ -37,7 +37,7 @@ def add_sfc_cli_path() -> str:
         path = str(root / sub)
         if os.path.isdir(path) and path not in sys.path:
             sys.path.insert(0, path)
-    return str(root / "sfc_cli")
+    return str(root / "sfc_case_study2")
 
 
 def _plugin_base():
@@ -49,24 +49,24 @@ def _plugin_base():
 
 
 class SfcPath(_plugin_base()):
-    """Worker plugin: :func:`add_sfc_cli_path` on every worker, also on ones that join (or are
+    """Worker plugin: :func:`add_plain_paths` on every worker, also on ones that join (or are
     restarted by their nanny) later."""
 
-    name = "sfc-cli-path"
+    name = "sfc-plain-paths"
 
     def setup(self, worker=None):
         try:
-            add_sfc_cli_path()
+            add_plain_paths()
         except Exception:                    # never break a worker: the probe reports problems
             pass
 
 
 def run_task(name: str, *args):
-    """Run the task ``name`` of sfc_cli.cs2_tasks (imported here, on the worker). A task's own
+    """Run the task ``name`` of sfc_case_study2.tasks (imported here, on the worker). A task's own
     failure comes back as a RuntimeError with its message (naming the task and its seeds), so that
-    nothing of sfc_cli has to be unpickled where it is not importable."""
-    add_sfc_cli_path()
-    from sfc_cli import cs2_tasks
+    nothing of this package has to be unpickled where it is not importable."""
+    add_plain_paths()
+    from sfc_case_study2 import tasks as cs2_tasks
 
     try:
         return cs2_tasks.TASKS[name](*args)
@@ -79,10 +79,10 @@ def probe(expected_digests=None, graph: bool = False) -> dict:
     host and pid. ``expected_digests``: the client's; a worker on another code version is not ok."""
     out = {"host": socket.gethostname(), "pid": os.getpid(), "python": sys.executable, "ok": False,
            "problem": ""}
-    add_sfc_cli_path()
+    add_plain_paths()
     missing = []
     first = ""
-    for mod in REQUIRED + (("sfc_ros", "rclpy", "sfc_interfaces") if graph else ()) + ("sfc_cli.cs2_tasks",):
+    for mod in REQUIRED + (("sfc_ros", "rclpy", "sfc_interfaces") if graph else ()) + ("sfc_case_study2.tasks",):
         try:
             __import__(mod)
         except Exception as exc:            # ImportError, or a broken native library
@@ -92,7 +92,9 @@ def probe(expected_digests=None, graph: bool = False) -> dict:
         out["problem"] = (f"cannot import {', '.join(missing)} ({first}): the worker's environment lacks the "
                           "project (on its host: make setup, then source scripts/env.sh before dask worker)")
         return out
-    from sfc_cli import cs2_code, cs2_tasks
+    from sfc_case_study2 import digests as cs2_code
+    from sfc_case_study2 import tasks as cs2_tasks
+
     try:
         out["digests"] = cs2_code.code_digests()
         out["versions"] = cs2_tasks.versions()

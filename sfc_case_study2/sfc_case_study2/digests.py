@@ -31,7 +31,7 @@ TRAIN_OPTIONS = {"split_seed": 0, "threads": 1, "steady_state": False}
 #: (the module's top level and that function). "graph" adds the node executables of the graph
 #: specification (their setup.py console scripts) to "run".
 ENTRY_POINTS = {
-    # what the tasks call (sfc_cli.cs2_tasks): the generator, the training function, the
+    # what the tasks call (sfc_case_study2.tasks): the generator, the training function, the
     # experiment API (and, below it, the runner of each kind)
     "generate": ("sfc_training.datagen:generate",),
     "train": ("sfc_training.cli:train_artifact", "sfc_training.cli:load_splits"),
