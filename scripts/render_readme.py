@@ -8,7 +8,7 @@ README holds each generated table between ``<!-- figures:begin NAME -->`` and
 ``<!-- figures:end -->``; NAME is a key of :data:`TABLES` (which figures each row shows, with what
 description and target) or of :data:`GRIDS` (tables whose cells name their figures). The values,
 units, commits, dates and loads come only from the results file, which ``make bench`` (``sfc
-bench``) writes and merges (sfc_cli/bench.py); a figure a table names that the file lacks is an
+bench``) writes and merges (sfc_bench/sfc_bench/runner.py); a figure a table names that the file lacks is an
 error, not an empty cell. tests/test_readme_figures.py runs the check.
 """
 from __future__ import annotations

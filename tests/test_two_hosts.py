@@ -8,7 +8,7 @@ at the plant's steps (sfc_cli.two_hosts_run): one at or after the run's last ste
 before any node starts, one the run ends before it has happened in full rejects the run. The
 namespaces need root (CI runs as root); elsewhere those tests skip and say why, the parsing and
 the refusals run anyway. The figures (steps per 10 s with and without loss, the outage's held
-steps) are benchmarks: sfc_cli/bench_two_hosts.py.
+steps) are benchmarks: sfc_bench/sfc_bench/two_hosts.py.
 """
 from __future__ import annotations
 
