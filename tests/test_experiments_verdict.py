@@ -120,6 +120,8 @@ def test_exit_codes_are_one_table_and_readme_shows_it():
     with open(os.path.join(ROOT, "README.md"), encoding="utf-8") as fh:
         readme = fh.read()
     assert table_markdown() in readme, "README's exit-code table differs from sfc_experiments.exits"
+    with open(os.path.join(ROOT, "docs", "faults.md"), encoding="utf-8") as fh:
+        assert table_markdown() in fh.read(), "docs/faults.md's exit-code table differs from sfc_experiments.exits"
     assert worst([0, 3, 5, 4]) == Exit.CONTROLLER_LOST and worst([0, 3, 4]) == Exit.ALARM
     assert worst([0, 0]) == Exit.OK and worst([]) == Exit.OK and worst([0, 1]) == Exit.FAILED
 
