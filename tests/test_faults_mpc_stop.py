@@ -17,7 +17,12 @@ pytestmark = pytest.mark.ros
 _MISS = re.compile(r"\[WARN\] \[(\d+\.\d+)\] \[sfc_plant\]: missed step (\d+)")
 
 
-def run_with_stopped_mpc(tmp_path, domain, stop_s: float, timeout_s: float, steps: int = 40):
+#: long enough that the stop comes in the middle of the run: the condensed SQP runs a step in
+#: tens of ms, so 40 steps could be over before the bag showed its 10th outlet on a loaded machine
+STEPS = 300
+
+
+def run_with_stopped_mpc(tmp_path, domain, stop_s: float, timeout_s: float, steps: int = STEPS):
     from sfc_contract.graph import closed_loop_graph
     from sfc_contract.scenario import load_scenario
     from sfc_experiments.completeness import check_bag
@@ -39,6 +44,7 @@ def run_with_stopped_mpc(tmp_path, domain, stop_s: float, timeout_s: float, step
             time.sleep(0.02)
         t_stop = time.time()
         mpc.send_signal(signal.SIGSTOP)
+        assert plant.alive(), "the run ended before the MPC was stopped"
         time.sleep(stop_s)
         t_resume = time.time()
         mpc.send_signal(signal.SIGCONT)

@@ -43,6 +43,10 @@ def record_run_end(bag_dir, end: str, detail: str = "", verdict: str = "") -> bo
                    "sfc_run_verdict": " ".join(str(verdict).split())})
     info["custom_data"] = custom
     tmp = meta.with_suffix(".yaml.tmp")
-    tmp.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
-    os.replace(tmp, meta)
+    try:
+        tmp.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+        os.replace(tmp, meta)
+    except OSError:
+        tmp.unlink(missing_ok=True)          # a full disk: the old metadata.yaml stays as it was
+        raise
     return True

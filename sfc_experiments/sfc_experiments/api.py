@@ -26,6 +26,7 @@ bag that cannot be written or read, RuntimeError / TimeoutError for a run that d
 """
 from __future__ import annotations
 
+import errno
 import os
 import sys
 import time
@@ -312,7 +313,11 @@ def _record_run_end(request: RunRequest, out: str, end: str, detail: str, verdic
 
     try:
         record_run_end(out, end, detail, verdict or "none: the run did not complete")
-    except (OSError, ValueError) as exc:     # the bag's disk full or its metadata unreadable: said, not fatal
+    except OSError as exc:
+        if exc.errno in (errno.ENOSPC, errno.EROFS, errno.EDQUOT):
+            return                           # the recorder's own line has said it: the disk takes nothing more
+        print(f"sfc run: could not record how the run ended in {out}/metadata.yaml: {exc}", file=sys.stderr)
+    except ValueError as exc:                # its metadata unreadable: said, not fatal
         print(f"sfc run: could not record how the run ended in {out}/metadata.yaml: {exc}", file=sys.stderr)
 
 
