@@ -40,3 +40,12 @@ def test_bench_lists_modules():
     assert out.returncode == 0
     assert "sfc_bench.plant_sim" in out.stdout
     assert "sfc_bench.graph" in out.stdout       # the node graph's figures, realtime_factor_achieved too
+
+
+def test_a_benchmark_that_cannot_be_imported_fails_loudly(monkeypatch, capsys):
+    """A registered benchmark whose module does not import is a failure (exit 1), not a skip."""
+    from sfc_bench import runner
+
+    monkeypatch.setattr(runner, "MODULES", ("sfc_bench.no_such_benchmark",))
+    assert runner.main(["--no-results"]) == 1
+    assert "# sfc_bench.no_such_benchmark: FAILED: cannot import it" in capsys.readouterr().out

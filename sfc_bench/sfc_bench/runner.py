@@ -179,8 +179,9 @@ def main(argv: list[str] | None = None) -> int:
             continue
         try:
             module = importlib.import_module(name)
-        except ImportError as exc:
-            print(f"# {name}: not available ({exc})", flush=True)
+        except ImportError as exc:          # a benchmark that cannot run fails loudly (exit 1)
+            failures += 1
+            print(f"# {name}: FAILED: cannot import it ({exc})", flush=True)
             continue
         t0 = time.perf_counter()
         try:
