@@ -312,3 +312,29 @@ def test_path_check_sees_a_planted_reference(tmp_path):
     hits = outside_references(tmp_path)
     assert [h.split(": ")[0:2] for h in hits] == [["a.md:2", repr(HOME)], ["a.md:2", repr(NOTES)],
                                                   ["scripts/fix_ros_wheels.py:2", repr(ROOT_DIR)]], hits
+
+
+#: the packages a running graph installs and imports (the ROS packages); benchmarks live in sfc_bench
+RUNTIME_DIRS = ("sfc_contract", "sfc_ros", "sfc_plant", "sfc_estimator", "sfc_mpc_node", "bags", "sfc_bringup",
+                "sfc_testing", "sfc_foxglove", "sfc_interfaces")
+
+
+def test_no_runtime_package_imports_a_benchmark_or_do_mpc():
+    """Issue 26: every benchmark is in sfc_bench, and do-mpc (the benchmark's reference) is no
+    dependency of a package the graph runs: neither an import (anywhere in a file, functions
+    included) nor a package.xml dependency."""
+    import ast
+    from pathlib import Path
+
+    found = []
+    for sub in RUNTIME_DIRS:
+        for path in sorted(Path(ROOT, sub).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+                names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                    [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+                found += [f"{path.relative_to(ROOT)}: {n}" for n in names
+                          if n.split(".")[0] in ("sfc_bench", "do_mpc")]
+        xml = Path(ROOT, sub, "package.xml")
+        if xml.is_file() and "do-mpc" in xml.read_text(encoding="utf-8"):
+            found.append(f"{sub}/package.xml: do-mpc")
+    assert not found, found
