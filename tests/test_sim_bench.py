@@ -3,7 +3,7 @@ import math
 
 import pytest
 
-from sfc_plant.sim import bench
+from sfc_bench import plant_sim as bench
 
 
 def test_step_timing_helper():
