@@ -374,6 +374,7 @@ def test_seeds_are_distinct_per_size_dataset_and_model():
 
 def test_client_side_of_the_sweep_does_not_import_torch():
     code = ("import sys; sys.path[:0] = [%r, %r]; import sfc_case_study2.cli, sfc_case_study2.worker; "
-            "print('torch' in sys.modules)" % (os.path.join(ROOT, "sfc_cli"), os.path.join(ROOT, "sfc_experiments")))
+            "print('torch' in sys.modules)" % (os.path.join(ROOT, "sfc_case_study2"),
+                                               os.path.join(ROOT, "sfc_experiments")))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.stdout.strip() == "False", out.stdout + out.stderr
