@@ -22,7 +22,12 @@ elif [ -f "$_sfc_root/ros_ws/install/setup.sh" ]; then
   # shellcheck disable=SC1091
   COLCON_CURRENT_PREFIX="$_sfc_root/ros_ws/install" . "$_sfc_root/ros_ws/install/setup.sh"
 fi
+# The plain Python packages of the checkout (not ROS packages, so not on the workspace's paths):
+# `python -m sfc_bench.mpc`, `python -m sfc_cli`, scripts that import the experiment layer
+for _p in sfc_case_study2 sfc_bench sfc_experiments sfc_cli; do
+  case ":${PYTHONPATH:-}:" in *":$_sfc_root/$_p:"*) ;; *) export PYTHONPATH="$_sfc_root/$_p${PYTHONPATH:+:$PYTHONPATH}";; esac
+done
 # The venv root must stay on the ament index after the workspace is sourced (std_msgs etc. live there).
 case ":${AMENT_PREFIX_PATH:-}:" in *":$SFC_VENV:"*) ;; *) export AMENT_PREFIX_PATH="${AMENT_PREFIX_PATH:+$AMENT_PREFIX_PATH:}$SFC_VENV";; esac
 case ":${CMAKE_PREFIX_PATH:-}:" in *":$SFC_VENV:"*) ;; *) export CMAKE_PREFIX_PATH="${CMAKE_PREFIX_PATH:+$CMAKE_PREFIX_PATH:}$SFC_VENV";; esac
-unset _sfc_root _sfc_site _sfc_libs _d
+unset _sfc_root _sfc_site _sfc_libs _d _p
