@@ -50,9 +50,8 @@ USER_PARAMETER_ERRORS = (rclpy.exceptions.InvalidParameterException,
                          rclpy.exceptions.ParameterUninitializedException)
 #: longest wall time a node's teardown waits for its subscribers to acknowledge what it published
 #: (a lost sample is resent at the writer's next heartbeat: Fast DDS sends one every 3 s). 10 s,
-#: three heartbeats: a recorder behind a 2000 msg/s flood on a loaded machine had not acknowledged
-#: the plant's last applied setpoint within 4 s (one lost in a full-suite run,
-#: tests/test_faults_recorder.py). Only a subscriber that does not acknowledge costs the wait.
+#: three heartbeats, a margin for a subscriber behind a flood on a loaded machine (4 s before).
+#: Only a subscriber that does not acknowledge costs the wait.
 ACK_WAIT_S = 10.0
 
 
