@@ -198,6 +198,7 @@ def test_launch_file_and_sfc_run_start_the_same_graph(tmp_path):
     from sfc_cli import run as sfc_run
     from sfc_contract.graph import closed_loop_graph
     from sfc_contract.scenario import load_scenario
+    from sfc_experiments.api import scenario_from_args
 
     tree = _launch_tree()
     launch_default = _default_scenario_of_launch_file(tree)
@@ -231,7 +232,7 @@ def test_launch_file_and_sfc_run_start_the_same_graph(tmp_path):
                           helpers, {"arg": lambda name: ""})
               for k in overrides[0].keywords}
     assert kwargs == {"seed": None, "control_steps": None}
-    scenario = sfc_run.scenario_from_args(args)
+    scenario = scenario_from_args(args)
     assert scenario == load_scenario(launch_default).with_overrides(**kwargs)
     out = str(tmp_path / "bag")
     spec = api.graph_spec(sfc_run.request_from_args(args), scenario, out, "key")

@@ -338,7 +338,7 @@ def test_the_tasks_on_an_fsspec_memory_store(tmp_path):
     from sfc_case_study2.tasks import TASKS
 
     from sfc_case_study2 import cli as cs2
-    from sfc_cli.run import scenario_from_args
+    from sfc_experiments.api import scenario_from_args
 
     url = "memory://sfc-cs2-pipeline"
     args = cs2.build_parser().parse_args(["--sizes", "200", "--datasets", "1", "--models", "nn", "--steps", "3",

@@ -144,19 +144,16 @@ def test_a_misspelt_parameter_is_refused_by_every_node(ros_available, ros_domain
 
 
 @pytest.mark.ros
-def test_a_misspelt_key_in_a_params_file_is_refused(ros_available, ros_domain, tmp_path):
+@pytest.mark.parametrize("text, said", [
+    ("/**:\n  ros__parameters:\n    seeed: 4\n", "unknown parameter 'seeed' (did you mean 'seed'?)"),
+    ("sfc_plnt:\n  ros__parameters:\n    seed: 4\n",
+     "node key 'sfc_plnt' applies to no node (did you mean 'sfc_plant'?)"),
+], ids=["misspelt key", "misspelt node key"])
+def test_a_misspelt_name_in_a_params_file_is_refused(ros_available, ros_domain, tmp_path, text, said):
     f = tmp_path / "plant.yaml"
-    f.write_text("/**:\n  ros__parameters:\n    seeed: 4\n")
+    f.write_text(text)
     line = refusal(ros_domain, tmp_path, "plant", params_files=[str(f)])
-    assert "unknown parameter 'seeed' (did you mean 'seed'?)" in line, line
-
-
-@pytest.mark.ros
-def test_a_misspelt_node_key_in_a_params_file_is_refused(ros_available, ros_domain, tmp_path):
-    f = tmp_path / "plant.yaml"
-    f.write_text("sfc_plnt:\n  ros__parameters:\n    seed: 4\n")
-    line = refusal(ros_domain, tmp_path, "plant", params_files=[str(f)])
-    assert "node key 'sfc_plnt' applies to no node (did you mean 'sfc_plant'?)" in line, line
+    assert said in line, line
 
 
 @pytest.mark.ros

@@ -44,7 +44,7 @@ from sfc_case_study2.results import format_table, make_rows, plot, write_csv, wr
 from sfc_case_study2.store import Store
 from sfc_contract import argtypes
 from sfc_contract.paths import source_root
-from sfc_experiments import RunRequest, scenario_of
+from sfc_experiments.api import scenario_from_args
 from sfc_experiments.errors import ConfigError
 from sfc_experiments.exits import Exit
 
@@ -111,11 +111,7 @@ def main(argv: Optional[List[str]] = None) -> int:
 def _main(args, t0: float) -> int:
     if args.scheduler and "://" not in args.scheduler:
         raise ConfigError(f"--scheduler {args.scheduler!r}: expected tcp://HOST:PORT")
-    scenario = scenario_of(RunRequest(                      # ConfigError: the scenario or an override
-        scenario=args.scenario, seed=args.seed, control_steps=args.steps, warmup_steps=args.warmup_steps,
-        lockstep_timeout_s=args.lockstep_timeout,
-        d90_max_m=None if args.d90_max_um is None else args.d90_max_um * 1e-6,
-        mpc_solver=getattr(args, "mpc_solver", None)))
+    scenario = scenario_from_args(args)          # ConfigError: the scenario or an override
     out_dir = os.path.abspath(args.out_dir)
     store_url = args.store or out_dir
     try:

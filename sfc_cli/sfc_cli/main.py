@@ -81,11 +81,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     name, rest = argv[0], argv[1:]
     if name not in SUBCOMMANDS:
-        import difflib
+        from sfc_contract.names import did_you_mean
 
-        near = difflib.get_close_matches(name, list(SUBCOMMANDS), n=1)
-        hint = f" (did you mean '{near[0]}'?)" if near else ""
-        print(f"sfc: unknown command '{name}'{hint}; the commands are {', '.join(SUBCOMMANDS)}", file=sys.stderr)
+        print(f"sfc: unknown command '{name}'{did_you_mean(name, SUBCOMMANDS)}; the commands are "
+              f"{', '.join(SUBCOMMANDS)}", file=sys.stderr)
         return 2                            # sfc_experiments.exits.Exit.CONFIG (not importable yet)
     ensure_source_path()
     from sfc_cli import argcheck

@@ -28,7 +28,7 @@ from sfc_bags.reader import BagError
 from sfc_cli import two_hosts_run
 from sfc_contract import argtypes
 from sfc_contract.outputs import OutputError
-from sfc_contract.scenario import DEFAULT_SCENARIO, Scenario
+from sfc_contract.scenario import DEFAULT_SCENARIO
 from sfc_experiments import ConfigError, Exit, RunRequest, RunResult, model_kinds, run_experiment, scenario_of
 from sfc_experiments.api import out_of
 
@@ -82,15 +82,6 @@ def request_from_args(args, **changes) -> RunRequest:
         network=network_from_args(args))
     values.update(changes)
     return RunRequest(**values)
-
-
-def scenario_from_args(args) -> Scenario:
-    """The scenario named by --scenario with the command line's overrides, as it runs
-    (sfc_experiments.scenario_of); ConfigError for a scenario or an override that is wrong."""
-    return scenario_of(RunRequest(scenario=args.scenario, seed=args.seed, control_steps=args.steps,
-                                  warmup_steps=args.warmup_steps, lockstep_timeout_s=args.lockstep_timeout,
-                                  d90_max_m=None if args.d90_max_um is None else args.d90_max_um * 1e-6,
-                                  mpc_solver=getattr(args, "mpc_solver", None)))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

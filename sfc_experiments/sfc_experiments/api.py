@@ -77,6 +77,17 @@ def scenario_of(request: RunRequest) -> Scenario:
     return scenario.with_overrides(mpc=dict(scenario.mpc, solver=request.mpc_solver))
 
 
+def scenario_from_args(args) -> Scenario:
+    """The scenario named by a command line's ``--scenario`` with its overrides (``--seed``,
+    ``--steps``, ``--warmup-steps``, ``--lockstep-timeout``, ``--d90-max-um``, ``--mpc-solver``),
+    as it runs (:func:`scenario_of`); ConfigError for a scenario or an override that is wrong.
+    ``sfc run`` / ``sfc sweep`` and case study 2 share these options."""
+    return scenario_of(RunRequest(scenario=args.scenario, seed=args.seed, control_steps=args.steps,
+                                  warmup_steps=args.warmup_steps, lockstep_timeout_s=args.lockstep_timeout,
+                                  d90_max_m=None if args.d90_max_um is None else args.d90_max_um * 1e-6,
+                                  mpc_solver=getattr(args, "mpc_solver", None)))
+
+
 def default_out(prefix: str) -> str:
     """A new run directory under bags/runs (sfc_contract.paths.runs_dir)."""
     return str(paths.runs_dir() / f"{prefix}_{time.strftime('%Y%m%d-%H%M%S')}")
