@@ -54,6 +54,15 @@ def slow():
     print("ready", flush=True)      # still building (a steady state, an NLP) when the signal comes
     time.sleep(3.0)
     return Node("sfc_demo")
+class Finaliser:
+    def __del__(self):                  # Python only reports what a finaliser raises
+        time.sleep(10.0)
+def swallowed():
+    print("ready", flush=True)
+    f = Finaliser()
+    del f                               # the signal comes while __del__ sleeps: lost there
+    print("built", flush=True)
+    return Node("sfc_demo")
 def closed(node):
     print("closed", flush=True)
 if mode == "config":
@@ -72,6 +81,8 @@ if mode == "spin_hard":
     sys.exit(run_node(Ready, "sfc_demo", on_exit=closed, hard_exit=True))
 if mode == "slow":
     sys.exit(run_node(slow, "sfc_demo"))
+if mode == "swallowed":
+    sys.exit(run_node(swallowed, "sfc_demo", on_exit=closed))
 """
 
 
@@ -97,11 +108,13 @@ def test_run_node_exit_codes_and_messages(ros_available, ros_domain, mode, code,
 
 
 @pytest.mark.parametrize("mode,closed", [("spin", True), ("spin_until", True), ("spin_hard", True),
-                                         ("slow", False)])
+                                         ("slow", False), ("swallowed", True)])
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_run_node_stops_cleanly_on_a_signal(ros_available, ros_domain, mode, closed, sig):
     """SIGINT or SIGTERM while spinning (or while the node is still being built): exit 0, no
-    output on stderr, and on_exit ran before the node was destroyed."""
+    output on stderr, and on_exit ran before the node was destroyed. "swallowed": the signal's
+    KeyboardInterrupt lands where Python only reports it (a finaliser here; numba's compiler
+    callback in the MPC node): the construction goes on, then the node stops unspun, no report."""
     p = _script(mode, ros_domain)
     try:
         assert p.stdout.readline().strip() == "ready"
@@ -114,7 +127,8 @@ def test_run_node_stops_cleanly_on_a_signal(ros_available, ros_domain, mode, clo
             p.wait()
     assert p.returncode == 0, err
     assert err == ""
-    assert out.strip() == ("closed" if closed else "")
+    want = ["built"] if mode == "swallowed" else []
+    assert out.split() == want + (["closed"] if closed else [])
 
 
 def test_topic_contract_names_and_qos_match_the_architecture_doc(ros_available):

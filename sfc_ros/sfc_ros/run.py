@@ -65,6 +65,7 @@ class _Signals:
         self.received = 0
         self.during_teardown = 0
         self._previous: dict = {}
+        self._previous_unraisable = None
         self.installed = False
 
     @property
@@ -76,6 +77,8 @@ class _Signals:
             return                      # signal handlers belong to the main thread
         for sig in STOP_SIGNALS:
             self._previous[sig] = signal.signal(sig, self._handle)
+        self._previous_unraisable = sys.unraisablehook
+        sys.unraisablehook = self._unraisable
         self.installed = True
         # a launcher may start the process with the signals blocked until here (see
         # sfc_ros.launcher.Graph.start(hold_signals=True)): what arrived meanwhile comes now
@@ -85,6 +88,20 @@ class _Signals:
         for sig, handler in self._previous.items():
             signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
         self._previous.clear()
+        if self._previous_unraisable is not None:
+            sys.unraisablehook = self._previous_unraisable
+            self._previous_unraisable = None
+
+    def _unraisable(self, unraisable) -> None:
+        """The KeyboardInterrupt ``_handle`` raised can land in code whose exceptions Python only
+        reports (a ctypes callback: numba's LLVM object cache while it compiles, a ``__del__``):
+        it is lost there, and its report is a traceback. The stop itself is not lost:
+        ``stop_requested`` is set, so the node is never spun (or its body never run) and the
+        process ends with 0 once the construction returns. Only that report is silenced; every
+        other unraisable exception goes to the previous hook."""
+        if isinstance(unraisable.exc_value, KeyboardInterrupt) and self.stop_requested:
+            return
+        (self._previous_unraisable or sys.__unraisablehook__)(unraisable)
 
     def _handle(self, signum, frame) -> None:
         if self.phase == "teardown":
