@@ -41,7 +41,7 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 for _sub in ("sfc_contract", "sfc_ros", "sfc_plant", "sfc_estimator", "sfc_mpc_node", "sfc_cli", "sfc_experiments",
-             "bags", "sfc_bench"):
+             "sfc_bags", "sfc_bench"):
     sys.path.insert(0, os.path.join(ROOT, _sub))
 
 DEFAULT_REF = os.path.join(ROOT, "tests", "support", "mpc_reference.json")

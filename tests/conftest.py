@@ -9,7 +9,7 @@ import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 for _sub in ("sfc_contract", "sfc_ros", "sfc_plant", "sfc_estimator", "sfc_mpc_node", "sfc_training",
-             "bags", "sfc_bringup", "sfc_testing", "sfc_foxglove", "sfc_experiments", "sfc_cli", "sfc_bench",
+             "sfc_bags", "sfc_bringup", "sfc_testing", "sfc_foxglove", "sfc_experiments", "sfc_cli", "sfc_bench",
              "sfc_case_study2"):
     _path = os.path.join(ROOT, _sub)
     if _path not in sys.path:

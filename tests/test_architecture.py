@@ -120,9 +120,10 @@ def test_checker_reads_depend_and_exec_depend_not_test_depend(tmp_path):
 def _manifests():
     ms = arch.find_manifests(REPO)
     names = {m.name for m in ms}
-    # every package of the architecture is found (the bag package in bags/); new ones count too
+    # every package of the architecture is found; new ones count too
     assert set(arch.REPO_PACKAGES) <= names, set(arch.REPO_PACKAGES) - names
-    assert {m.name: m.path.parent.name for m in ms}["sfc_bags"] == "bags"
+    # every package's directory is its name
+    assert {m.name: m.path.parent.name for m in ms} == {m.name: m.name for m in ms}
     return ms
 
 
@@ -316,7 +317,7 @@ def test_path_check_sees_a_planted_reference(tmp_path):
 
 
 #: the packages a running graph installs and imports (the ROS packages); benchmarks live in sfc_bench
-RUNTIME_DIRS = ("sfc_contract", "sfc_ros", "sfc_plant", "sfc_estimator", "sfc_mpc_node", "bags", "sfc_bringup",
+RUNTIME_DIRS = ("sfc_contract", "sfc_ros", "sfc_plant", "sfc_estimator", "sfc_mpc_node", "sfc_bags", "sfc_bringup",
                 "sfc_testing", "sfc_foxglove", "sfc_interfaces")
 
 

@@ -256,3 +256,49 @@ def test_messages_not_matching_their_schema(tmp_path, capsys):
     assert analyze_main([str(tmp_path / "mismatch")]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "wrong schema" in err and "mismatch" in err
+
+
+def _mutants(data: bytes, seed: int, n: int):
+    """n damaged copies of an MCAP file: cut short, one bit flipped, 20 bytes overwritten, 64
+    bytes zeroed (what a disk, a copy or a crash does), seeded."""
+    import random
+
+    rng = random.Random(seed)
+    for _ in range(n):
+        b = bytearray(data)
+        kind = rng.choice(["cut", "bit", "bytes", "zeros"])
+        if kind == "cut":
+            b = b[:rng.randrange(len(b))]
+        elif kind == "bit":
+            j = rng.randrange(len(b))
+            b[j] ^= 1 << rng.randrange(8)
+        elif kind == "bytes":
+            for _ in range(20):
+                b[rng.randrange(len(b))] = rng.randrange(256)
+        else:
+            j = rng.randrange(len(b))
+            b[j:j + 64] = bytes(64)
+        yield kind, bytes(b)
+
+
+def test_damaged_copies_of_a_bag_read_or_give_one_line(tmp_path, capsys):
+    """Every damaged copy of the reference bag (zstd chunks: a corrupt chunk used to escape as
+    zstandard.ZstdError) is read to its end or refused with BagError, and nothing else reaches
+    stderr (the schema parser's prints included)."""
+    ref = ROOT / "bags" / "reference"
+    mcap_file = next(ref.glob("*.mcap"))
+    data = mcap_file.read_bytes()
+    refused = 0
+    for i, (kind, damaged) in enumerate(_mutants(data, seed=3, n=160)):
+        f = tmp_path / f"m{i}.mcap"
+        f.write_bytes(damaged)
+        try:
+            r = open_bag(f)
+            for m in r.messages():
+                r.decode(m)
+        except BagError as exc:
+            refused += 1
+            assert "\n" not in str(exc) and str(f) in str(exc), (kind, str(exc))
+        f.unlink()
+    assert capsys.readouterr().err == ""
+    assert 0 < refused < 160          # the battery holds both kinds

@@ -244,7 +244,7 @@ def test_no_yaml_reader_outside_the_strict_one():
 
     offenders = []
     for pkg in ("sfc_contract", "sfc_ros", "sfc_plant", "sfc_estimator", "sfc_mpc_node",
-                "sfc_training", "bags", "sfc_bringup", "sfc_testing", "sfc_foxglove", "sfc_cli"):
+                "sfc_training", "sfc_bags", "sfc_bringup", "sfc_testing", "sfc_foxglove", "sfc_cli"):
         for path in (Path(ROOT) / pkg).rglob("*.py"):
             text = path.read_text(encoding="utf-8")
             for m in re.finditer(r"yaml\.(safe_load|load|full_load|unsafe_load)\(", text):

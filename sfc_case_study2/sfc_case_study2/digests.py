@@ -68,7 +68,7 @@ def source_root() -> Path:
 
 def python_packages(root: Path) -> Dict[str, Path]:
     """Top-level Python package name -> its directory, for every ``<dir>/<package>/__init__.py`` of
-    the checkout (``bags/sfc_bags``, ``sfc_cli/sfc_cli``, ...)."""
+    the checkout (``sfc_bags/sfc_bags``, ``sfc_cli/sfc_cli``, ...)."""
     out = {}
     for init in sorted(root.glob("*/*/__init__.py")):
         pkg = init.parent

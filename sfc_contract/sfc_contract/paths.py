@@ -9,7 +9,7 @@ import os
 from pathlib import Path
 from typing import Optional
 
-#: source directory of each package inside the repository (the bag package lives in bags/)
+#: source directory of each package inside the repository: its name (bags/ holds run data only)
 SOURCE_DIRS = {
     "sfc_interfaces": "sfc_interfaces",
     "sfc_contract": "sfc_contract",
@@ -18,7 +18,7 @@ SOURCE_DIRS = {
     "sfc_estimator": "sfc_estimator",
     "sfc_mpc_node": "sfc_mpc_node",
     "sfc_training": "sfc_training",
-    "sfc_bags": "bags",
+    "sfc_bags": "sfc_bags",
     "sfc_bringup": "sfc_bringup",
     "sfc_testing": "sfc_testing",
     "sfc_foxglove": "sfc_foxglove",

@@ -117,7 +117,7 @@ def parse_manifest(path: Path) -> Manifest:
 
 
 def find_manifests(root: Path) -> List[Manifest]:
-    """Every package.xml one level below the repository root (sfc_*/, bags/)."""
+    """Every package.xml one level below the repository root (sfc_*/)."""
     return [parse_manifest(p) for p in sorted(Path(root).glob("*/package.xml"))]
 
 

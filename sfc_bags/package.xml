@@ -19,6 +19,7 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-mcap</exec_depend>
   <exec_depend>python3-mcap-ros2</exec_depend>
+  <exec_depend>python3-zstandard</exec_depend>
   <exec_depend>python3-pandas</exec_depend>
   <exec_depend>python3-pyarrow</exec_depend>
 

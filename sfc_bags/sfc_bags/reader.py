@@ -13,17 +13,27 @@ No ROS import: messages come back as CDR bytes (:class:`RawMessage`) or decoded 
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Iterator
 
+import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Footer, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from sfc_contract.yamlio import loads_yaml
+
+#: what the mcap library, its decompressors (zstd; lz4 raises RuntimeError) and the file system
+#: raise on a file that is not a readable bag: a record cut short, a wrong length, a corrupt
+#: chunk, bytes that are not UTF-8, an unreadable file. Anything else is a bug of this reader and
+#: keeps its traceback.
+BAD_FILE_ERRORS = (McapError, OSError, ValueError, struct.error, EOFError, zstandard.ZstdError,
+                   RuntimeError)
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -229,7 +239,7 @@ class BagReader:
                     chunk_no += 1
                     try:
                         inner = breakup_chunk(rec, validate_crc=self.validate_crcs)
-                    except Exception as exc:  # CRC mismatch or bad compression
+                    except BAD_FILE_ERRORS as exc:  # CRC mismatch or bad compression
                         self._stop(f"chunk {chunk_no} at byte {fh.tell()} is corrupt "
                                    f"({_one_line(exc)})")
                         return
@@ -330,8 +340,12 @@ class BagReader:
                 raise BagError(self.path, f"wrong schema: topic {ch.topic} schema {schema.name!r} "
                                           f"has encoding {schema.encoding!r}, expected 'ros2msg'")
             try:
-                dec = factory.decoder_for("cdr", schema)
-            except Exception as exc:
+                # the vendored msg parser prints "Error with: ..." to stderr before it raises:
+                # kept out of the one-line refusal
+                with contextlib.redirect_stderr(io.StringIO()):
+                    dec = factory.decoder_for("cdr", schema)
+            except Exception as exc:    # its own exception classes (a vendored module): any is
+                #                         a definition that does not parse
                 raise BagError(self.path, f"wrong schema: definition of {schema.name} on "
                                           f"{ch.topic} does not parse ({_one_line(exc)})") from None
             self._decoders[cid] = dec
@@ -366,7 +380,7 @@ class BagReader:
                             ti = by_id[ch.id]
                             yield RawMessage(ch.topic, ti.type, m.log_time, m.publish_time,
                                              m.sequence, m.data)
-                except (McapError, ValueError) as exc:
+                except BAD_FILE_ERRORS as exc:
                     raise BagError(self.path, f"corrupt chunk ({_one_line(exc)})") from None
             return
         # truncated: file order (the recorder writes in receive order), sorted per chunk window
@@ -398,11 +412,12 @@ class BagReader:
 
 
 def open_bag(path, **kw) -> BagReader:
-    """Open a bag or raise BagError (one line). Unexpected failures are wrapped too."""
+    """Open a bag or raise BagError (one line), also for what the mcap library raises on a bad
+    file (BAD_FILE_ERRORS). Every other exception propagates with its traceback."""
     try:
         return BagReader(path, **kw)
     except BagError:
         raise
-    except Exception as exc:  # anything else is still a bad file for the user
+    except BAD_FILE_ERRORS as exc:  # still a bad file for the user
         raise BagError(path, f"cannot be read as a ros2 MCAP bag ({type(exc).__name__}: "
                              f"{_one_line(exc)})") from None
