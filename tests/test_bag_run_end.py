@@ -74,8 +74,10 @@ def test_record_run_end_round_trip(bag):
     assert open_bag(bag).run_end == {}
     assert record_run_end(bag, "stopped", "estimator exited with -9", "none: the run did not complete")
     assert open_bag(bag).run_end == {"end": "stopped", "detail": "estimator exited with -9",
-                                     "verdict": "none: the run did not complete"}
+                                     "verdict": "none: the run did not complete", "restarts": []}
     assert open_bag(bag).warnings == []              # the counts are untouched
+    assert record_run_end(bag, "completed", "63 steps", "accepted", restarts=["mpc died (...) 1", "mpc died 2"])
+    assert open_bag(bag).run_end["restarts"] == ["mpc died (...) 1", "mpc died 2"]
     with pytest.raises(ValueError):
         record_run_end(bag, "exploded")
     assert not record_run_end(bag.parent / "no_bag", "completed")

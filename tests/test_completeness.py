@@ -20,17 +20,20 @@ SFC = os.path.join(ROOT, "bin", "sfc")
 PREFIXES = (str(Path(ROOT) / "ros_ws" / "install"),)
 
 
-def write_run(path, n: int, drop=(), held=()) -> None:
+def write_run(path, n: int, drop=(), held=(), diagnostics: bool = False) -> None:
     """A bag of an n-step lockstep run: outlet and NARX state 0..n, setpoints and applied setpoints
     0..n-1, and per step two foreign setpoints (a manual one, one faking source mpc with other
-    flows); ``drop`` = (topic, step) pairs left out (for /sfc/setpoint: the controller's)."""
+    flows); ``drop`` = (topic, step) pairs left out (for /sfc/setpoint: the controller's);
+    ``diagnostics``: also the MPC's diagnostics 0..n-1."""
     from rclpy.serialization import serialize_message
 
-    from sfc_interfaces.msg import FlowSetpoint, NarxState, OutletMeasurement
+    from sfc_interfaces.msg import FlowSetpoint, MpcDiagnostics, NarxState, OutletMeasurement
 
     w = BagWriter(path, ament_prefixes=PREFIXES)
     types = {"/sfc/plant/outlet": OutletMeasurement, "/sfc/estimator/narx_state": NarxState,
              "/sfc/setpoint": FlowSetpoint, "/sfc/plant/applied_setpoint": FlowSetpoint}
+    if diagnostics:
+        types["/sfc/mpc/diagnostics"] = MpcDiagnostics
     for topic, cls in types.items():
         w.add_topic(topic, f"sfc_interfaces/msg/{cls.__name__}")
     t = 1_000_000_000
@@ -44,6 +47,8 @@ def write_run(path, n: int, drop=(), held=()) -> None:
                      ("/sfc/setpoint", FlowSetpoint(step=k, source="mpc", **mine)),
                      ("/sfc/plant/applied_setpoint",
                       FlowSetpoint(step=k, source="mpc", held=k in held, **mine))]
+            if diagnostics:
+                msgs.append(("/sfc/mpc/diagnostics", MpcDiagnostics(step=k)))
         for topic, msg in msgs:
             ours = topic == "/sfc/setpoint" and msg.source == "mpc" and msg.q_tm_m3s == 1e-5
             if (ours and k in held) or ((topic, k) in drop and (topic != "/sfc/setpoint" or ours)):

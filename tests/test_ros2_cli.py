@@ -201,6 +201,39 @@ def test_ros2_launch_runs_the_closed_loop_bit_for_bit_as_sfc_run(ros2_cli, ros_d
     assert {k: mine[k] for k in same} == {k: theirs[k] for k in same}
 
 
+# --- launch_ros respawn: the MPC killed under ros2 launch comes back -------------------------------
+def test_ros2_launch_respawns_a_killed_mpc_and_the_run_ends_cleanly(ros2_cli, ros_domain, tmp_path):
+    """SIGKILL of the MPC once it is ready: launch_ros respawns it after the restart policy's delay
+    (sfc_contract.graph.RESTART_POLICIES, in the short-lease DDS profile, so the plant never sees
+    two controllers), the new one rejoins, the plant runs to its last step, and the launch ends
+    with exit 0 and every other node's clean exit; the bag has every step."""
+    from sfc_experiments.completeness import check_bag
+
+    launch = Launch(ros2_cli, ros_domain, tmp_path / "launch.log", scenario=scenario_file(tmp_path, SWITCH_AFTER),
+                    model_kind="nn", output_dir=tmp_path / "bag", seed=3, max_steps=STEPS)
+    try:
+        assert launch.wait_for("mpc ready", budget_s=300), launch.output()[-4000:]
+        pid = int(re.search(r"\[mpc_node-\d+\]: process started with pid \[(\d+)\]", launch.output()).group(1))
+        os.kill(pid, signal.SIGKILL)
+        rc = launch.wait(budget_s=600)
+    finally:
+        if launch.alive():
+            launch.kill()
+    out = launch.output()
+    assert rc == 0, out[-4000:]
+    assert re.search(rf"\[mpc_node-\d+\]: process has died \[pid {pid}, exit code -9", out), out[-4000:]
+    starts = re.findall(r"\[mpc_node-\d+\]: process started with pid \[(\d+)\]", out)
+    assert len(starts) == 2 and int(starts[0]) == pid, starts
+    assert out.count("mpc ready") == 2
+    codes = launch.node_exit_codes()
+    assert all(codes.get(exe) == 0 for exe in GRAPH if exe != "mpc_node"), codes
+    assert "ALARM" not in out and "Traceback" not in out, out[-4000:]
+    from sfc_contract.scenario import load_scenario
+
+    steps = load_scenario(scenario_file(tmp_path, SWITCH_AFTER)).with_overrides(control_steps=STEPS).max_steps
+    assert check_bag(tmp_path / "bag", steps).complete
+
+
 # --- launch_ros' parameter files: what the nodes' pre-check reads (tests/test_params_files.py) ---
 
 CAPTURE = """#!/bin/sh

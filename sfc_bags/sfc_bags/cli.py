@@ -168,6 +168,7 @@ def analyze_main(argv=None, kpi_lines=None, add_arguments=None) -> int:
         if run_end:
             lines.append(f"run: {run_end['end']}{' - ' + run_end['detail'] if run_end['detail'] else ''}")
             lines.append(f"verdict of the run: {run_end['verdict']}")
+            lines.extend(f"restart: {r}" for r in run_end.get("restarts", ()))
         else:
             lines.append("run: how it ended is not recorded (not a bag of sfc run, or its run was killed outright)")
 

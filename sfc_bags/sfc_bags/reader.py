@@ -178,13 +178,14 @@ class BagReader:
     def run_end(self) -> dict:
         """How the run that recorded this bag ended, as the experiment API wrote it into
         metadata.yaml (:func:`sfc_bags.runend.record_run_end`): ``{"end": "completed" |
-        "stopped" | "interrupted", "detail": ..., "verdict": ...}``, or {} (not written: a bag of
+        "stopped" | "interrupted", "detail": ..., "verdict": ..., "restarts": [lines]}``, or {} (not written: a bag of
         ``sfc record`` or ``ros2 bag record``, or of a run killed outright)."""
         custom = (self.metadata or {}).get("custom_data") or {}
         if "sfc_run_end" not in custom:
             return {}
         return {"end": str(custom.get("sfc_run_end")), "detail": str(custom.get("sfc_run_end_detail", "")),
-                "verdict": str(custom.get("sfc_run_verdict", ""))}
+                "verdict": str(custom.get("sfc_run_verdict", "")),
+                "restarts": [r for r in str(custom.get("sfc_run_restarts", "")).split("; ") if r]}
 
     # ------------------------------------------------------------------ opening
     def _check_magic(self) -> None:

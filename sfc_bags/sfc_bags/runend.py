@@ -8,6 +8,7 @@ node's fault (which node) or was interrupted, and with which verdict:
       sfc_run_end: completed | stopped | interrupted
       sfc_run_end_detail: "estimator exited with -9 at 12.3 s wall"
       sfc_run_verdict: "rejected (exit 3): ..."
+      sfc_run_restarts: "mpc died (killed by SIGKILL) 12.3 s into the run, restarted at 13.3 s (restart 1)"
 
 ``sfc analyze`` prints them and refuses the control KPIs of a run that did not complete unless
 ``--allow-cut`` is given (KPIs over the steps it ran would pass for the run's).
@@ -25,10 +26,11 @@ from sfc_contract.yamlio import loads_yaml
 ENDS = ("completed", "stopped", "interrupted")
 
 
-def record_run_end(bag_dir, end: str, detail: str = "", verdict: str = "") -> bool:
+def record_run_end(bag_dir, end: str, detail: str = "", verdict: str = "", restarts=()) -> bool:
     """Write how the run ended into ``bag_dir``/metadata.yaml (atomically: a temporary file
     renamed over it). False when there is no metadata.yaml to write into (the recorder was
-    killed before it wrote one: ``sfc repair`` makes one)."""
+    killed before it wrote one: ``sfc repair`` makes one). ``restarts``: one line per node the
+    run restarted (``sfc_run_restarts``, joined by "; "; absent without one)."""
     if end not in ENDS:
         raise ValueError(f"run end {end!r}: one of {', '.join(ENDS)}")
     meta = Path(bag_dir) / "metadata.yaml"
@@ -41,6 +43,8 @@ def record_run_end(bag_dir, end: str, detail: str = "", verdict: str = "") -> bo
     custom = dict(info.get("custom_data") or {})
     custom.update({"sfc_run_end": end, "sfc_run_end_detail": " ".join(str(detail).split()),
                    "sfc_run_verdict": " ".join(str(verdict).split())})
+    if restarts:
+        custom["sfc_run_restarts"] = "; ".join(" ".join(str(r).split()) for r in restarts)
     info["custom_data"] = custom
     tmp = meta.with_suffix(".yaml.tmp")
     try:

@@ -24,6 +24,11 @@ in-process runner use. In this file:
     launch); removed once every node of the run has exited (they read them at start-up; nothing
     after the run needs them). Only a launch killed outright (SIGKILL) leaves them there.
 
+* a node whose role has a restart policy (sfc_contract.graph.RESTART_POLICIES: the MPC and the
+  estimator) is respawned when it dies (launch_ros ``respawn``, ``respawn_delay`` the policy's
+  delay; launch counts no restarts, ``sfc run`` does), in the short-lease DDS profile
+  ``config/fastdds_restartable.xml`` so that its ghost has left before it comes back.
+
 The plant owns /clock; every other node runs on sim time. The plant waits for the MPC's setpoint
 publisher, for its outlet subscribers (the estimator, the recorder and the bridge) and for the
 recorder's subscription to the MPC's diagnostics before it publishes step 0, then runs in lockstep;
@@ -46,7 +51,7 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from sfc_contract.authority import create_key_file, load_key
-from sfc_contract.graph import NODE_TABLE, START_ORDER, closed_loop_graph
+from sfc_contract.graph import NODE_TABLE, RESTART_POLICIES, START_ORDER, closed_loop_graph, restartable_env
 from sfc_contract.loop_auth import provision_keyrings
 from sfc_contract.names import unknown_names
 from sfc_contract.scenario import DEFAULT_SCENARIO, load_scenario
@@ -207,9 +212,14 @@ def generate_launch_description():
     for role in ROLES:
         package, executable, name, _ = NODE_TABLE[role]
         files = [LaunchConfiguration(f"{role}_params")] if role in FILE_ROLES else []
+        # the role's restart policy (sfc_contract.graph): launch_ros respawns a node that exits
+        # while the launch runs (no count of restarts), after the delay its ghost needs to leave
+        restart = RESTART_POLICIES[role]
         nodes[role] = Node(package=package, executable=executable, name=name, output="screen",
                            parameters=[*files, LaunchConfiguration(VALUES.format(role))],
-                           condition=CONDITIONS.get(role))
+                           condition=CONDITIONS.get(role), respawn=restart.restart,
+                           respawn_delay=restart.delay_s if restart.restart else None,
+                           additional_env=restartable_env() if restart.restart else None)
     end = RegisterEventHandler(OnProcessExit(
         target_action=nodes["plant"],
         on_exit=[EmitEvent(event=Shutdown(reason=f"{NODE_TABLE['plant'][2]} finished"))]))

@@ -31,6 +31,7 @@ from sfc_contract.outputs import OutputError
 from sfc_contract.scenario import DEFAULT_SCENARIO
 from sfc_experiments import ConfigError, Exit, RunRequest, RunResult, model_kinds, run_experiment, scenario_of
 from sfc_experiments.api import out_of
+from sfc_experiments.request import Fault
 
 #: the errors of a run that did not finish (exit 1) and of an output or bag that cannot be used (exit 2)
 RUN_FAILED = (FileNotFoundError, FileExistsError, RuntimeError, TimeoutError)
@@ -43,18 +44,34 @@ def faults_from_args(args) -> tuple:
     """The faults of ``--link-down`` / ``--kill-side`` (sfc_experiments.request.Fault, at plant
     steps: sfc_cli.two_hosts_run); ConfigError for a fault option without --two-hosts, one that
     does not parse, or a loss outside 0 .. 100 %."""
+    kills = kill_faults(getattr(args, "kill", None) or ())
     loss = float(getattr(args, "loss", 0.0) or 0.0)
     link_down, kill_side = getattr(args, "link_down", ""), getattr(args, "kill_side", "")
     if not getattr(args, "two_hosts", False):
         if loss or link_down or kill_side:
             raise ConfigError("--loss, --link-down and --kill-side need --two-hosts")
-        return ()
+        return kills
     if not 0.0 <= loss < 100.0:
         raise ConfigError(f"--loss {loss:g}: a share of the packets in % (0 <= P < 100)")
     try:
-        return two_hosts_run.parse_faults(link_down, kill_side)
+        return two_hosts_run.parse_faults(link_down, kill_side) + kills
     except ValueError as exc:            # names the option and the forms it takes
         raise ConfigError(str(exc)) from None
+
+
+KILL_FORM = "ROLE:STEP (SIGKILL the node of ROLE when the plant publishes step STEP, counted from 0 with the warm-up)"
+
+
+def kill_faults(values) -> tuple:
+    """The faults of ``--kill ROLE:STEP`` (repeatable): ConfigError naming the option for one that
+    does not parse (the role and the step are checked against the run: sfc_experiments.api)."""
+    out = []
+    for text in values:
+        role, _, step = str(text).partition(":")
+        if not role.strip() or not step.strip().isdigit():
+            raise ConfigError(f"--kill {text}: {KILL_FORM}")
+        out.append(Fault("kill_node", f"--kill {text}", at_step=int(step), role=role.strip()))
+    return tuple(out)
 
 
 def network_from_args(args):
@@ -116,6 +133,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="open_loop_node instead of mpc_node: the MPC problem solved once over the run, the "
                              "plan applied blindly (the paper's open loop)")
     two_hosts_run.add_arguments(parser)
+    parser.add_argument("--kill", action="append", default=None, metavar="ROLE:STEP",
+                        help="fault: SIGKILL the node of ROLE (plant, estimator, mpc, recorder, ...) when the plant "
+                             "publishes step STEP; the MPC and the estimator are restarted, the run goes on and its "
+                             "verdict names the restart (repeatable)")
     parser.add_argument("--quiet", action="store_true")
 
 
@@ -150,6 +171,8 @@ def report(prog: str, result: RunResult, as_json: bool = False) -> int:
     print(json.dumps(dict(result.kpis, verdict=v.to_dict()), indent=2) if as_json else "\n".join(
         [format_kpis(result.request.model, result.kpis)] + check.table_lines()))
     print(f"bag: {result.bag}")
+    for line in v.notes():                  # restarts: named, accepted
+        print(line)
     for code, text in v.reasons:            # what the plant applied: the controller's only, ...
         if code == Exit.REJECTED and not text.startswith("incomplete") and \
                 not any(line in text for line in v.unfinished_faults):

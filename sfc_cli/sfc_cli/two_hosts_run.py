@@ -31,19 +31,16 @@ its own).
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
-import tempfile
 import threading
 import time
 from typing import Callable, Optional, Sequence, Tuple
 
 from sfc_cli.two_hosts import DISCOVERY, PROFILE_FILE, SIDE_NAMES, TwoHosts
 from sfc_contract import argtypes
+from sfc_experiments import steps
 from sfc_experiments.request import Fault
 
-#: the watcher's node name (host A's graph shows it)
-WATCH_NODE = "sfc_fault_watch"
+WATCH_NODE = steps.WATCH_NODE
 LINK_DOWN_FORM = ("STEP:DURATION_S (the link down when the plant publishes step STEP, counted from 0 with the "
                   "warm-up, for DURATION_S wall seconds) or AT_Ss:DURATION_S (AT_S wall seconds after the "
                   "plant's step 0)")
@@ -93,82 +90,18 @@ def parse_faults(link_down: str = "", kill_side: str = "") -> Tuple[Fault, ...]:
 
 
 # ------------------------------------------------------------------------------ the plant's step
-def _watch_steps(domain: int) -> None:
-    """The watcher (a process in host A's namespace): ``STEP k`` on stdout for every
-    /sfc/plant/outlet sample, until it is signalled or its parent is gone."""
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
-
-    from sfc_contract import topics
-    from sfc_interfaces.msg import OutletMeasurement
-    from sfc_ros.topics import volatile
-
-    parent = os.getppid()
-    context = Context()
-    rclpy.init(context=context, domain_id=int(domain), signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node(WATCH_NODE, context=context, start_parameter_services=False)
-    node.create_subscription(OutletMeasurement, topics.OUTLET, lambda m: print(f"STEP {m.step}", flush=True),
-                             volatile(100))
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    try:
-        while context.ok() and os.getppid() == parent:
-            executor.spin_once(timeout_sec=0.5)
-    except (KeyboardInterrupt, BrokenPipeError):
-        pass
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.shutdown(context=context)
-
-
-class StepWatch:
-    """The plant's latest step as host A sees it (:func:`_watch_steps` in host A's namespace):
-    ``step`` (-1 before the first sample); ``on_step(k)`` is called (from a reader thread) as each
-    new step comes, so that a fault falls due within milliseconds, not at the run's next poll."""
+class StepWatch(steps.StepWatch):
+    """The plant's latest step as host A sees it (sfc_experiments.steps.StepWatch run in host A's
+    namespace, beside the plant)."""
 
     def __init__(self, hosts: TwoHosts, domain_id: int, on_step: Optional[Callable[[int], None]] = None):
-        self.step = -1
-        self._on_step = on_step
-        self._err = tempfile.TemporaryFile(mode="w+")
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p and os.path.isdir(p)),
-                   **hosts.env("a"))
+        env = dict(os.environ, **hosts.env("a"))
         env.pop("ROS_LOCALHOST_ONLY", None)
-        code = "import sys\nfrom sfc_cli import two_hosts_run\ntwo_hosts_run._watch_steps(int(sys.argv[1]))\n"
-        self.proc = subprocess.Popen(["ip", "netns", "exec", hosts.ns["a"], sys.executable, "-c", code,
-                                      str(int(domain_id))], env=env, stdout=subprocess.PIPE, stderr=self._err,
-                                     text=True)
-        self._reader = threading.Thread(target=self._read, name="sfc-step-watch", daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            if line.startswith("STEP ") and int(line.split()[1]) > self.step:
-                self.step = int(line.split()[1])
-                if self._on_step is not None:
-                    self._on_step(self.step)
+        super().__init__(domain_id, on_step, env=env, prefix=("ip", "netns", "exec", hosts.ns["a"]))
 
     def trouble(self) -> str:
-        """'' while the watcher runs, else how it ended (its exit code and last stderr line)."""
-        code = self.proc.poll()
-        if code is None:
-            return ""
-        self._err.seek(0)
-        last = [ln for ln in self._err.read().splitlines() if ln.strip()][-1:]
-        return f"the step watcher on host A exited with {code}" + (f": {last[0][-300:]}" if last else "")
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self._reader.join(timeout=5)
-        self._err.close()
+        said = super().trouble()
+        return said.replace("the step watcher", "the step watcher on host A", 1)
 
 
 # ------------------------------------------------------------------------------ applying them

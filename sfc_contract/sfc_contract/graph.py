@@ -87,9 +87,63 @@ def plant_startup_gate(listeners=("recorder",), estimator: bool = True,
 
 
 @dataclass(frozen=True)
+class RestartPolicy:
+    """What happens when a node of the graph dies before the run is over (a crash, a SIGKILL, the
+    OOM killer): restart it after ``delay_s`` wall seconds, at most ``max_restarts`` times within
+    any ``window_s`` wall seconds (a node that keeps dying is given up: the run fails as without a
+    policy). ``sfc run`` (sfc_experiments.api) supervises by it; the launch file gives
+    launch_ros ``respawn`` / ``respawn_delay`` from it (launch counts no restarts)."""
+
+    restart: bool = False
+    delay_s: float = 5.0
+    max_restarts: int = 3
+    window_s: float = 600.0
+
+    def __post_init__(self):
+        if not (self.delay_s >= 0 and self.window_s > 0 and self.max_restarts >= 0):
+            raise ValueError(f"RestartPolicy {self}: delay_s >= 0, window_s > 0, max_restarts >= 0")
+
+    def allows(self, restart_times, now: float) -> bool:
+        """Whether one more restart is allowed at ``now`` after restarts at ``restart_times``."""
+        recent = [t for t in restart_times if now - t < self.window_s]
+        return self.restart and len(recent) < self.max_restarts
+
+
+#: the Fast DDS profile (sfc_bringup/config) of the nodes with a restart policy, on one host: a
+#: participant lease of 4 s, so that a killed node's publishers are gone from the others' view
+#: before its restart (RestartPolicy.delay_s 5 s) appears; with two hosts the link's profile rules
+RESTARTABLE_DDS_PROFILE = "fastdds_restartable.xml"
+
+
+def restartable_env() -> Dict[str, str]:
+    """The environment a node with a restart policy runs in (on one host)."""
+    profile = str(paths.bringup_file("config", RESTARTABLE_DDS_PROFILE))
+    return {"FASTRTPS_DEFAULT_PROFILES_FILE": profile, "FASTDDS_DEFAULT_PROFILES_FILE": profile}
+
+
+#: the roles whose lost process comes back by itself. The controller and the estimator hold no
+#: state the loop cannot give them again: while either is away the plant holds its applied
+#: setpoint (lockstep misses: the restart's cost, named by the verdict). A restarted MPC is sent
+#: the estimator's latest state as soon as it subscribes (the state's writer publishes it again to
+#: a new reader) and answers it; a restarted estimator fills its NARX history from the plant's
+#: next ``LAG`` samples (sfc_contract.narx), so its restart costs about that many held steps.
+#: Not the plant (it owns the clock and its particles: no checkpoint to resume from yet), not the
+#: recorder (a new recorder would start another bag) and not the bridge (a new one listens on a
+#: new port when the first took any free one).
+RESTART_POLICIES: Dict[str, RestartPolicy] = {
+    "mpc": RestartPolicy(restart=True),
+    "open_loop": RestartPolicy(restart=False),      # its one plan is the run: no second one
+    "estimator": RestartPolicy(restart=True),
+    "plant": RestartPolicy(restart=False),
+    "recorder": RestartPolicy(restart=False),
+    "bridge": RestartPolicy(restart=False),
+}
+
+
+@dataclass(frozen=True)
 class NodeSpec:
     """One node of the graph: what to run and with which parameters (the file first, then the
-    single values)."""
+    single values), and what to do when it dies (``restart``)."""
 
     role: str
     package: str
@@ -97,6 +151,7 @@ class NodeSpec:
     name: str
     params_file: str                         # absolute path, '' = none
     parameters: Mapping[str, Any] = field(default_factory=dict)
+    restart: RestartPolicy = field(default_factory=RestartPolicy)
 
     @property
     def params_files(self) -> Tuple[str, ...]:
@@ -133,7 +188,7 @@ class GraphSpec:
     def with_parameters(self, role: str, **values) -> "GraphSpec":
         """A copy with more single values for one node (e.g. a benchmark's plant seed)."""
         nodes = tuple(NodeSpec(n.role, n.package, n.executable, n.name, n.params_file,
-                               dict(n.parameters, **values)) if n.role == role else n
+                               dict(n.parameters, **values), n.restart) if n.role == role else n
                       for n in self.nodes)
         return GraphSpec(nodes, self.scenario, self.model_kind, self.end_role, self.stop_last)
 
@@ -148,7 +203,7 @@ def node_spec(role: str, parameters: Mapping[str, Any], params_file: Optional[st
     """A node of the table with these single values (and its shipped file unless one is given)."""
     package, exe, name, _ = NODE_TABLE[role]
     return NodeSpec(role, package, exe, name, config_file(role) if params_file is None else params_file,
-                    dict(parameters))
+                    dict(parameters), RESTART_POLICIES[role])
 
 
 def closed_loop_graph(scenario: Scenario, model_kind: str, *, model_path: str = "",

@@ -232,8 +232,19 @@ def check_faults(request: RunRequest, scenario: Scenario) -> None:
     it never happens (or, at the last step, happens to a run that is over)."""
     if not request.faults:
         return
-    if request.runner != "graph" or request.network is None:
-        raise ConfigError(f"{request.faults[0].option}: a fault needs the nodes' network (--two-hosts)")
+    from .request import LOCAL_FAULT_ACTIONS
+
+    if request.runner != "graph":
+        raise ConfigError(f"{request.faults[0].option}: a fault needs the node graph (not --runner inprocess)")
+    for fault in request.faults:
+        if fault.action not in LOCAL_FAULT_ACTIONS and request.network is None:
+            raise ConfigError(f"{fault.option}: a fault needs the nodes' network (--two-hosts)")
+        if fault.action == "kill_node":
+            roles = graph_roles(request)
+            if fault.role not in roles:
+                raise ConfigError(f"{fault.option}: no {fault.role!r} node in this run (its nodes: {', '.join(roles)})")
+            if fault.at_step is None:
+                raise ConfigError(f"{fault.option}: a node is killed at a plant step")
     last = scenario.max_steps
     for fault in request.faults:
         if fault.at_step is not None and not 0 <= fault.at_step < last:
@@ -241,6 +252,16 @@ def check_faults(request: RunRequest, scenario: Scenario) -> None:
                 f"{fault.option}: step {fault.at_step} is not a step of this run before its last, {last} "
                 f"({scenario.warmup_steps} warm-up + {scenario.control_steps} control samples: steps 0 .. {last}): "
                 "the fault could not happen")
+
+
+def graph_roles(request: RunRequest) -> tuple:
+    """The roles of the request's graph, in start order (the bridge with --live, the recorder
+    unless --no-record, the open-loop node in the MPC's place)."""
+    from sfc_contract.graph import START_ORDER
+
+    wanted = {"bridge": request.live, "recorder": request.record, "mpc": not request.open_loop,
+              "open_loop": request.open_loop}
+    return tuple(r for r in START_ORDER if wanted.get(r, True))
 
 
 def requested_solver(spec) -> str:
@@ -309,21 +330,23 @@ def _run_graph(request: RunRequest, scenario: Scenario) -> RunResult:
         _record_run_end(request, out, "stopped", str(exc))
         raise
     if result.verdict.controller_lost:
-        _record_run_end(request, out, "stopped", result.verdict.controller_lost, result.verdict.label())
+        _record_run_end(request, out, "stopped", result.verdict.controller_lost, result.verdict.label(),
+                        result.verdict.restarts)
     else:
         _record_run_end(request, out, "completed", f"{scenario.max_steps} plant steps in {result.wall_s:.1f} s wall",
-                        result.verdict.label())
+                        result.verdict.label(), result.verdict.restarts)
     return result
 
 
-def _record_run_end(request: RunRequest, out: str, end: str, detail: str, verdict: str = "") -> None:
+def _record_run_end(request: RunRequest, out: str, end: str, detail: str, verdict: str = "",
+                    restarts=()) -> None:
     """How the run ended, into its bag's metadata.yaml (when it has a bag with one)."""
     if not request.record:
         return
     from sfc_bags.runend import record_run_end
 
     try:
-        record_run_end(out, end, detail, verdict or "none: the run did not complete")
+        record_run_end(out, end, detail, verdict or "none: the run did not complete", restarts)
     except OSError as exc:
         if exc.errno in (errno.ENOSPC, errno.EROFS, errno.EDQUOT):
             return                           # the recorder's own line has said it: the disk takes nothing more
@@ -347,27 +370,38 @@ def _run_graph_nodes(request: RunRequest, scenario: Scenario, out: str, log_dir:
     rings = provision_keyrings(log_dir, roles=("plant", "estimator", "mpc", "recorder"))
     spec = graph_spec(request, scenario, out, fresh_key_file(os.path.join(log_dir, "authority.key")), rings)
     solver = requested_solver(spec)
+    from .faults import LocalFaults
+
     t0 = time.monotonic()
     network = request.network(request) if request.network is not None else None
     unfinished: tuple = ()
+    restarts: list = []
+    local = None
     try:
+        local = LocalFaults(request.faults, request.domain_id)
         with Graph(request.domain_id, log_dir) as graph:
-            codes = _drive(graph, spec, network, request, t0, log_dir)
-        if network is not None:             # a fault the run ended before it happened in full
-            unfinished = tuple(network.unfinished())
+            local.attach(graph)
+            codes = _drive(graph, spec, network, request, t0, log_dir, restarts)
+        # a fault the run ended before it happened in full
+        unfinished = tuple(network.unfinished()) if network is not None else ()
+        unfinished += local.unfinished()
     finally:
+        if local is not None:
+            local.close()
         if network is not None:
             network.close()
     wall = time.monotonic() - t0
     # the bag is read through every producer's key (sfc_experiments.authenticated): its forged
     # samples (a rogue's, kept as evidence) count in no KPI; the open-loop node signs nothing
     keyring = "" if request.open_loop else rings["recorder"]
-    result = RunResult(request=request, scenario=scenario, verdict=judge(unfinished_faults=unfinished),
+    lines = tuple(r.line() for r in restarts)
+    result = RunResult(request=request, scenario=scenario, verdict=judge(unfinished_faults=unfinished, restarts=lines),
                        bag=out if request.record else "", logs=log_dir, wall_s=wall, exit_codes=codes,
-                       keyring=keyring, requested_solver=solver)
+                       keyring=keyring, requested_solver=solver, restarts=tuple(restarts))
     lost = _controller_lost(graph, spec, codes)
     if lost:
-        result.verdict = judge(controller_lost=f"plant: {lost}; logs in {log_dir}", unfinished_faults=unfinished)
+        result.verdict = judge(controller_lost=f"plant: {lost}; logs in {log_dir}", unfinished_faults=unfinished,
+                               restarts=lines)
         return result
     if codes.get(spec.end_role) != 0:
         raise RuntimeError(f"{spec.end_role} exited with {codes.get(spec.end_role)}; logs in {log_dir}")
@@ -379,7 +413,10 @@ def _run_graph_nodes(request: RunRequest, scenario: Scenario, out: str, log_dir:
     # an authority alarm during the run (a rogue on an input or /sfc/setpoint, forged or replayed
     # samples refused, a second /clock) and every control step's messages in the bag
     result.alarms = alarms_in_bag(out)
-    result.completeness = completeness.check_bag(out, scenario.max_steps, keyring)
+    restarted: dict = {}
+    for r in restarts:
+        restarted[r.role] = restarted.get(r.role, 0) + 1
+    result.completeness = completeness.check_bag(out, scenario.max_steps, keyring, restarts=restarted)
     if result.completeness.complete or request.allow_incomplete:
         kpis = kpis_from_bag(out, scenario.d90_max_m, keyring, solver) if request.analyze \
             else bag_kpis(out, keyring, solver)
@@ -389,13 +426,23 @@ def _run_graph_nodes(request: RunRequest, scenario: Scenario, out: str, log_dir:
         kpis["wall_s"] = wall
         result.kpis = kpis
     result.verdict = judge(result.kpis, result.completeness, result.alarms, allow_holds=request.allow_holds,
-                           allow_incomplete=request.allow_incomplete, unfinished_faults=unfinished)
+                           allow_incomplete=request.allow_incomplete, unfinished_faults=unfinished, restarts=lines)
     return result
 
 
-def _drive(graph, spec, network, request: RunRequest, t0: float, log_dir: str) -> dict:
-    """Start the nodes in order, wait for the end node, stop the others: the exit codes."""
+#: a node's exit code that a restart would only repeat: its own one-line refusal (a configuration
+#: error, the recorder's full disk; sfc_ros.run): the run fails at once
+NO_RESTART_EXIT = 2
+
+
+def _drive(graph, spec, network, request: RunRequest, t0: float, log_dir: str, restarts: list) -> dict:
+    """Start the nodes in order, wait for the end node, stop the others: the exit codes. A node
+    that dies before the end node is restarted when its role's policy allows it (appended to
+    ``restarts``, one line on stdout), else the run fails with its log's end."""
+    from sfc_contract.graph import restartable_env
+
     from . import completeness
+    from .request import Restart
 
     for node in spec.nodes:      # start order; the plant (last) gates step 0 itself
         if node.role == "bridge":
@@ -404,21 +451,41 @@ def _drive(graph, spec, network, request: RunRequest, t0: float, log_dir: str) -
             _, url = start_bridge(graph, **node.parameters)
             print(f"live view: open Foxglove -> Open connection -> Foxglove WebSocket -> {url} "
                   "(layout: sfc_foxglove/layouts/sfc_plant.json)", flush=True)
-        else:   # a signal during its start-up waits for it (hold_signals)
-            graph.start_spec(node, **(network.placement(node.role) if network is not None else {}))
+        elif network is not None:   # a signal during its start-up waits for it (hold_signals)
+            graph.start_spec(node, **network.placement(node.role))
+        else:                       # a node restarted when it dies: a short DDS lease (its ghost)
+            graph.start_spec(node, env=restartable_env() if node.restart.restart else None)
     end = graph.node(spec.end_role)
     deadline = t0 + request.timeout_s
     last_report = t0
+    policies = {n.role: n.restart for n in spec.nodes}
+    restarted_at: dict = {}                 # name -> monotonic times of its restarts
+    due: dict = {}                          # name -> (monotonic time its restart is due, when it died)
     while end.alive():
         if time.monotonic() > deadline:
             raise TimeoutError(f"closed loop did not finish in {request.timeout_s} s; logs in {log_dir}")
         if network is not None:
             network.tick(end)
-        for node in graph.nodes:
-            if node is not end and not node.alive():
-                if network is not None and network.remote(node):    # the other host's: the plant must notice
-                    continue
+        for node in list(graph.nodes):
+            if node is end or node.alive():
+                continue
+            if network is not None and network.remote(node):    # the other host's: the plant must notice
+                continue
+            now = time.monotonic()
+            if node.name in due:
+                if now >= due[node.name][0]:
+                    died = due.pop(node.name)[1]
+                    new = graph.restart(node.name)
+                    restarted_at.setdefault(node.name, []).append(now)
+                    restarts.append(Restart(node.name, new.incarnation, node.popen.returncode, died - t0, now - t0))
+                    if not request.quiet:
+                        print(f"  restart: {restarts[-1].line()}", flush=True)
+                continue
+            policy = policies.get(node.name)
+            if (policy is None or node.popen.returncode == NO_RESTART_EXIT
+                    or not policy.allows(restarted_at.get(node.name, ()), now)):
                 raise completeness.node_failure(node)     # the recorder's disk full: exit 2
+            due[node.name] = (now + policy.delay_s, now)
         if time.monotonic() - last_report > 10 and not request.quiet:
             last_report = time.monotonic()
             print(f"  ... {last_report - t0:.0f} s wall", flush=True)

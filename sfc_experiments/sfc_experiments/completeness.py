@@ -10,11 +10,20 @@ fallback) with the flows the plant applied at step k: a foreign publisher faking
 step (a rogue flood) cannot stand in for a lost answer. ``sfc run`` refuses to compute KPIs from an
 incomplete bag (exit code 3, :meth:`Completeness.lines`) unless ``--allow-incomplete``, which
 marks the KPIs (:meth:`Completeness.mark`: ``complete`` false and the missing counts).
+
+A restart's cost (:func:`check_bag` with ``restarts``, role -> how many times ``sfc run``
+restarted it): while the MPC is away no step gets its diagnostics, while the estimator is away no
+step gets its NARX state, and the plant holds those steps. For a restarted role, the steps without
+its output are its restart gaps (maximal runs of consecutive steps). When there are at most as many
+gaps as restarts, they are the restarts' cost: the missing NARX states there are excused (not
+missing) and the held steps there are counted apart (``restart_held``: the verdict names them and
+accepts them). More gaps than restarts: none is excused (a gap without a restart is a fault of
+another kind).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Dict, List, Tuple
+from typing import Dict, List, Mapping, Optional, Tuple
 
 from sfc_contract import topics
 
@@ -29,6 +38,8 @@ KINDS = {
 CONTROLLER_SOURCES = ("mpc", "fallback")
 #: how many missing steps a line names
 FIRST_N = 8
+#: role -> (the topic whose steps show it answered, the last step it answers relative to max_steps)
+RESTART_OUTPUTS = {"mpc": (topics.MPC_DIAGNOSTICS, -1), "estimator": (topics.NARX_STATE, 0)}
 
 
 @dataclass
@@ -40,6 +51,8 @@ class Completeness:
     expected: Dict[str, int] = field(default_factory=dict)     # kind -> steps expected
     missing: Dict[str, List[int]] = field(default_factory=dict)  # kind -> missing steps (sorted)
     bag_problem: str = ""                                       # truncated bag: where it ends
+    restart_gaps: Dict[str, List[Tuple[int, int]]] = field(default_factory=dict)  # role -> (first, last) excused
+    restart_held: List[int] = field(default_factory=list)       # held steps inside the excused gaps
 
     @property
     def complete(self) -> bool:
@@ -63,16 +76,27 @@ class Completeness:
             out.append(f"{self.bag}: the bag is truncated ({self.bag_problem})")
         return out
 
+    def restart_lines(self) -> List[str]:
+        """One line per restarted role: the steps it did not answer and how many were held."""
+        out = []
+        for role, gaps in self.restart_gaps.items():
+            steps = ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in gaps)
+            out.append(f"{role} away for step(s) {steps}" if gaps else f"{role}: answered every step")
+        return out
+
     def to_dict(self) -> dict:
         return {"complete": self.complete, "max_steps": self.max_steps,
                 "missing": self.missing_counts(),
-                "first_missing": {k: v[:FIRST_N] for k, v in self.missing.items() if v}}
+                "first_missing": {k: v[:FIRST_N] for k, v in self.missing.items() if v},
+                "restart_gaps": {r: [list(g) for g in gs] for r, gs in self.restart_gaps.items()},
+                "restart_held_steps": len(self.restart_held)}
 
     def mark(self, kpis: dict) -> dict:
         """The KPIs marked with this check: ``complete`` (bag finalised and every step present),
         ``missing`` (kind -> count) and ``first_missing``."""
         kpis["complete"] = bool(kpis.get("complete", True)) and self.complete
         kpis["missing"] = self.missing_counts()
+        kpis["restart_held_steps"] = len(self.restart_held)
         if not self.complete:
             kpis["first_missing"] = self.to_dict()["first_missing"]
         return kpis
@@ -95,8 +119,10 @@ def steps_in_bag(bag, keyring_file: str = "") -> Tuple[Dict[str, set], object]:
     keep = bag_filter(keyring_file)
     reader = open_bag(bag)
     by_topic = {topic: kind for kind, (topic, _) in KINDS.items()}
+    by_topic[topics.MPC_DIAGNOSTICS] = "mpc_diagnostics"
     present = {kind: set() for kind in KINDS}
     present["held"] = set()
+    present["mpc_diagnostics"] = set()
     applied: Dict[int, tuple] = {}
     commanded: Dict[int, set] = {}
     wanted = [t for t in by_topic if t in reader.topics]
@@ -125,18 +151,44 @@ def _flows(msg) -> tuple:
     return (float(msg.q_pm_m3s), float(msg.q_air_m3s), float(msg.q_tm_m3s))
 
 
-def check_bag(bag, max_steps: int, keyring_file: str = "") -> Completeness:
+def check_bag(bag, max_steps: int, keyring_file: str = "",
+              restarts: Optional[Mapping[str, int]] = None) -> Completeness:
     """The completeness of ``bag`` for a lockstep run of ``max_steps`` steps (see the module
-    docstring; ``keyring_file``: of the authenticated samples, :func:`steps_in_bag`). Raises
+    docstring; ``keyring_file``: of the authenticated samples, :func:`steps_in_bag`; ``restarts``:
+    role -> how many times it was restarted, whose gaps are excused). Raises
     sfc_bags.reader.BagError for an unreadable bag."""
     present, reader = steps_in_bag(bag, keyring_file)
     result = Completeness(str(bag), int(max_steps), bag_problem=reader.problem or "")
+    excused: set = set()
+    for role, count in sorted(dict(restarts or {}).items()):
+        if role not in RESTART_OUTPUTS or count <= 0:
+            continue
+        topic, last = RESTART_OUTPUTS[role]
+        answered = present["mpc_diagnostics" if topic == topics.MPC_DIAGNOSTICS else "narx_state"]
+        gaps = _gaps([k for k in range(0, int(max_steps) + last + 1) if k not in answered])
+        if answered and len(gaps) <= count:       # a role that never answered: no restart's gap
+            result.restart_gaps[role] = gaps
+            excused.update(k for a, b in gaps for k in range(a, b + 1))
+    result.restart_held = sorted(present["held"] & excused)
+    estimator_away = {k for a, b in result.restart_gaps.get("estimator", ()) for k in range(a, b + 1)}
     for kind, (_topic, last) in KINDS.items():
         expected = [k for k in range(0, int(max_steps) + last + 1)
-                    if kind != "setpoint" or k not in present["held"]]
+                    if (kind != "setpoint" or k not in present["held"])
+                    and (kind != "narx_state" or k not in estimator_away)]
         result.expected[kind] = len(expected)
         result.missing[kind] = [k for k in expected if k not in present[kind]]
     return result
+
+
+def _gaps(steps: List[int]) -> List[Tuple[int, int]]:
+    """Maximal runs of consecutive steps, as (first, last)."""
+    out: List[Tuple[int, int]] = []
+    for k in steps:
+        if out and k == out[-1][1] + 1:
+            out[-1] = (out[-1][0], k)
+        else:
+            out.append((k, k))
+    return out
 
 
 # ------------------------------------------------------------------- sfc run's other faults

@@ -14,7 +14,9 @@ RUNNERS = ("graph", "inprocess")
 
 
 #: what a fault does (Fault.action)
-FAULT_ACTIONS = ("link_down", "kill_side")
+FAULT_ACTIONS = ("link_down", "kill_side", "kill_node")
+#: the faults this host applies itself (the others need the request's network)
+LOCAL_FAULT_ACTIONS = ("kill_node",)
 
 
 @dataclass(frozen=True)
@@ -24,7 +26,9 @@ class Fault:
     warm-up included), or -- the older form -- ``at_s`` wall seconds after the plant's step 0.
     ``link_down``: the link between the hosts down for ``duration_s`` wall seconds, then up again;
     ``kill_side``: every process of ``side`` ("a": plant, recorder; "b": estimator, controller)
-    SIGKILLed. ``option``: how it was asked for (``--link-down 5:20``), for the messages.
+    SIGKILLed; ``kill_node``: the node of ``role`` SIGKILLed (``sfc run --kill mpc:10``, on this
+    host: sfc_experiments.faults), which its role's restart policy may bring back. ``option``: how
+    it was asked for (``--link-down 5:20``), for the messages.
 
     A fault that cannot happen is an error, never silence: one scheduled at or after the run's
     last step is a ConfigError before any node starts (sfc_experiments.api.check_request); one the
@@ -36,6 +40,7 @@ class Fault:
     at_s: Optional[float] = None
     duration_s: float = 0.0
     side: str = ""
+    role: str = ""                          # kill_node: the graph's role (sfc_contract.graph.NODE_TABLE)
 
     def __post_init__(self):
         if self.action not in FAULT_ACTIONS:
@@ -98,6 +103,29 @@ class RunRequest:
             raise ValueError(f"RunRequest.runner {self.runner!r}: one of {RUNNERS}")
 
 
+@dataclass(frozen=True)
+class Restart:
+    """A node of the run that died and was started again by its role's restart policy."""
+
+    role: str
+    incarnation: int                        # the new process: 1 = the first restart
+    exit_code: int                          # how the previous one ended (negative: killed by that signal)
+    died_wall_s: float                      # when its death was seen, wall s since the run started
+    restarted_wall_s: float                 # when the new process was started
+
+    def line(self) -> str:
+        import signal
+
+        how = f"exit {self.exit_code}"
+        if self.exit_code < 0:
+            try:
+                how = f"killed by {signal.Signals(-self.exit_code).name}"
+            except ValueError:
+                how = f"killed by signal {-self.exit_code}"
+        return (f"{self.role} died ({how}) {self.died_wall_s:.1f} s into the run, restarted at "
+                f"{self.restarted_wall_s:.1f} s (restart {self.incarnation})")
+
+
 @dataclass
 class RunResult:
     """What one experiment gave. ``kpis`` is {} when the verdict left none to compute (the
@@ -116,3 +144,4 @@ class RunResult:
     alarms: Any = None                      # sfc_experiments.alarms.AlarmSummary of the bag
     series: Any = None                      # inprocess: the sfc_experiments.inprocess.InProcessRun
     requested_solver: str = ""              # the MPC's solver parameter as the node got it
+    restarts: Tuple[Restart, ...] = ()      # the nodes restarted during the run, in order

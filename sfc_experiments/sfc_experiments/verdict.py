@@ -18,7 +18,11 @@ Items, each with its exit code (:mod:`sfc_experiments.exits`):
   happened in full -- the link never went down, or was still down, or the side was never killed
   (exit 3: the run is not the experiment asked for);
 * ``fallbacks`` / ``solver_fallbacks``: counted and shown, not a rejection by themselves (the
-  paper's KPIs count fallback steps like any other).
+  paper's KPIs count fallback steps like any other);
+* ``restarts``: a node that died and was restarted by its role's policy (sfc_contract.graph
+  RestartPolicy), one line each, named and not a rejection; the steps the plant held while the
+  restarted MPC or estimator was away (``restart_held_steps``, sfc_experiments.completeness) are
+  the restarts' cost, counted and accepted. Any other held step still rejects.
 
 ``Verdict.reasons`` lists the rejecting items in priority order; ``accepted`` is true without any.
 """
@@ -45,6 +49,8 @@ class Verdict:
     fallbacks: int = 0
     solver_fallbacks: int = 0
     unfinished_faults: Tuple[str, ...] = ()   # one line per fault the run did not complete
+    restarts: Tuple[str, ...] = ()            # one line per restart of a node during the run
+    restart_held_steps: int = 0               # held steps while a restarted node was away (of held_steps)
     allow_holds: bool = False
     allow_incomplete: bool = False
     reasons: Tuple[Tuple[Exit, str], ...] = field(default=())
@@ -72,7 +78,15 @@ class Verdict:
                 "held_steps": self.held_steps, "foreign_steps": self.foreign_steps,
                 "unauthenticated_steps": self.unauthenticated_steps,
                 "deadline_passed_steps": self.deadline_passed_steps, "fallbacks": self.fallbacks,
-                "solver_fallbacks": self.solver_fallbacks, "unfinished_faults": list(self.unfinished_faults)}
+                "solver_fallbacks": self.solver_fallbacks, "unfinished_faults": list(self.unfinished_faults),
+                "restarts": list(self.restarts), "restart_held_steps": self.restart_held_steps}
+
+    def notes(self) -> Tuple[str, ...]:
+        """What an accepted run still has to say: its restarts and what they cost."""
+        out = tuple(f"restart: {line}" for line in self.restarts)
+        if self.restart_held_steps:
+            out += (f"{self.restart_held_steps} step(s) held while a restarted node was away (accepted)",)
+        return out
 
 
 def _reasons(v: Verdict) -> List[Tuple[Exit, str]]:
@@ -91,9 +105,12 @@ def _reasons(v: Verdict) -> List[Tuple[Exit, str]]:
         out.append((Exit.REJECTED, f"{v.foreign_steps} step(s) applied flows that came neither from the MPC nor "
                                    f"from its fallback ({100 * v.foreign_share:.1f} % of the control steps; "
                                    "/sfc/plant/applied_setpoint source other than mpc / fallback)"))
-    if v.held_steps and not v.allow_holds:
-        out.append((Exit.REJECTED, f"{v.held_steps} step(s) held the previous setpoint (lockstep misses: "
-                                   f"{100 * v.held_share:.1f} % of the control steps); --allow-holds accepts them"))
+    other_held = v.held_steps - v.restart_held_steps
+    if other_held > 0 and not v.allow_holds:
+        also = f", besides {v.restart_held_steps} while a restarted node was away" if v.restart_held_steps else ""
+        out.append((Exit.REJECTED, f"{other_held} step(s) held the previous setpoint (lockstep misses{also}: "
+                                   f"{100 * v.held_share:.1f} % of the control steps held); "
+                                   "--allow-holds accepts them"))
     if v.unauthenticated_steps:
         out.append((Exit.REJECTED, f"{v.unauthenticated_steps} step(s) answered with the MPC's fallback: no "
                                    "authenticated NARX state came for them, only forged / replayed ones (refused; "
@@ -109,11 +126,13 @@ def _share(value) -> float:
 
 
 def judge(kpis: Optional[dict] = None, completeness=None, alarms=None, controller_lost: str = "",
-          allow_holds: bool = False, allow_incomplete: bool = False, unfinished_faults=()) -> Verdict:
+          allow_holds: bool = False, allow_incomplete: bool = False, unfinished_faults=(),
+          restarts=()) -> Verdict:
     """The verdict of one run from its KPIs (sfc_experiments.kpi), the completeness check of its
     bag (None without a bag), its alarm summary (sfc_experiments.alarms.AlarmSummary or None),
     the plant's controller-lost line ('' when it did not end the run so) and the lines of the
-    request's faults that did not happen in full (its network's ``unfinished()``)."""
+    request's faults that did not happen in full (its network's ``unfinished()``), the lines of the
+    restarts during the run (sfc_experiments.api's supervision)."""
     k = kpis or {}
     v = Verdict(complete=None if completeness is None else bool(completeness.complete),
                 missing_lines=tuple(completeness.lines()) if completeness is not None else (),
@@ -125,5 +144,6 @@ def judge(kpis: Optional[dict] = None, completeness=None, alarms=None, controlle
                 unauthenticated_steps=int(k.get("unauthenticated_input_steps", 0) or 0),
                 deadline_passed_steps=int(k.get("deadline_passed_steps", 0) or 0),
                 fallbacks=int(k.get("fallbacks", 0) or 0), solver_fallbacks=int(k.get("solver_fallbacks", 0) or 0),
-                unfinished_faults=tuple(unfinished_faults), allow_holds=allow_holds, allow_incomplete=allow_incomplete)
+                unfinished_faults=tuple(unfinished_faults), allow_holds=allow_holds, allow_incomplete=allow_incomplete,
+                restarts=tuple(restarts), restart_held_steps=int(k.get("restart_held_steps", 0) or 0))
     return Verdict(**{**v.__dict__, "reasons": tuple(_reasons(v))})

@@ -145,6 +145,8 @@ class NodeProcess:
     name: str
     popen: subprocess.Popen
     log_path: Optional[str]
+    start_args: tuple = ()          # (command, environment, hold_signals): what Graph.restart runs again
+    incarnation: int = 0            # 0 = the first process under this name, n = its n-th restart
 
     def alive(self) -> bool:
         return self.popen.poll() is None
@@ -214,13 +216,27 @@ class Graph:
         os.makedirs(self.log_dir, exist_ok=True)
         log_path = os.path.join(self.log_dir, f"{name}.log")
         cmd = [*prefix, *command(package, exe, params, params_files, args)]
-        with open(log_path, "w") as log:
-            popen = subprocess.Popen(cmd, env=ros_env(self.domain_id, **dict(env or {})),
-                                     stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     start_new_session=True,
-                                     preexec_fn=_hold_stop_signals if hold_signals else default_stop_signals)
-        node = NodeProcess(name, popen, log_path)
+        full_env = ros_env(self.domain_id, **dict(env or {}))
+        node = NodeProcess(name, _spawn(cmd, full_env, hold_signals, log_path, "w"), log_path,
+                           (cmd, full_env, hold_signals))
         self.nodes.append(node)
+        return node
+
+    def restart(self, name: str) -> NodeProcess:
+        """Start the node ``name`` again, its process gone (``start``'s command, environment and
+        signal hold; its log continues in the same file after a line naming the restart). It
+        keeps its place in the start (and stop) order."""
+        i = next(i for i, n in enumerate(self.nodes) if n.name == name)
+        old = self.nodes[i]
+        if old.alive():
+            raise RuntimeError(f"node {name} (pid {old.pid}) is still running")
+        cmd, env, hold = old.start_args
+        with open(old.log_path, "a") as log:
+            log.write(f"\n--- {name} restarted (incarnation {old.incarnation + 1}) after exit "
+                      f"{old.popen.returncode} ---\n")
+        node = NodeProcess(name, _spawn(cmd, env, hold, old.log_path, "a"), old.log_path, old.start_args,
+                           old.incarnation + 1)
+        self.nodes[i] = node
         return node
 
     def start_spec(self, node, name: Optional[str] = None, hold_signals: bool = True,
@@ -267,6 +283,13 @@ class Graph:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+def _spawn(cmd, env, hold_signals: bool, log_path: str, mode: str) -> subprocess.Popen:
+    with open(log_path, mode) as log:
+        return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True,
+                                preexec_fn=_hold_stop_signals if hold_signals else default_stop_signals)
 
 
 def default_stop_signals() -> None:

@@ -1,0 +1,153 @@
+"""Crash and restart (sfc_contract.graph RestartPolicy, sfc_experiments.api's supervision): the
+policy's arithmetic, the restart's cost read from a bag (sfc_experiments.completeness), the
+verdict that names restarts, and -- through the real node graph -- ``sfc run --kill ROLE:STEP``:
+the MPC and the estimator SIGKILLed mid-run come back and the run completes; the plant, which
+has no restart policy yet, ends the run as before. The MPC case also under ``ros2 launch``
+(launch_ros respawn)."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+from conftest import ROOT
+from test_completeness import write_run
+
+from sfc_contract.graph import RESTART_POLICIES, RestartPolicy
+
+SFC = os.path.join(ROOT, "bin", "sfc")
+
+
+# ------------------------------------------------------------------------------ the policy
+def test_policy_allows_at_most_n_restarts_in_a_window():
+    p = RestartPolicy(restart=True, delay_s=0.0, max_restarts=2, window_s=100.0)
+    assert p.allows([], 0.0)
+    assert p.allows([10.0], 20.0)
+    assert not p.allows([10.0, 20.0], 30.0)          # two in the last 100 s
+    assert p.allows([10.0, 20.0], 115.0)             # the first has left the window
+    assert not RestartPolicy(restart=False).allows([], 0.0)
+    with pytest.raises(ValueError):
+        RestartPolicy(restart=True, delay_s=-1.0)
+
+
+def test_which_roles_restart():
+    """The MPC and the estimator come back; the plant (its clock and particles: no checkpoint
+    yet), the recorder (it would start another bag), the bridge and the open loop do not."""
+    assert {r for r, p in RESTART_POLICIES.items() if p.restart} == {"mpc", "estimator"}
+    # the delay outlasts the short DDS lease of fastdds_restartable.xml (its ghost must be gone)
+    text = open(os.path.join(ROOT, "sfc_bringup", "config", "fastdds_restartable.xml")).read()
+    assert "<leaseDuration><sec>4</sec>" in text
+    assert all(p.delay_s > 4.0 for p in RESTART_POLICIES.values() if p.restart)
+
+
+# ------------------------------------------------------------------------------ the cost, from the bag
+def test_held_steps_while_the_restarted_mpc_was_away_are_its_cost(tmp_path, ros_available):
+    from sfc_experiments.completeness import check_bag
+
+    away = {("/sfc/mpc/diagnostics", k) for k in (5, 6)}
+    write_run(tmp_path / "b", 12, drop=away, held=(5, 6), diagnostics=True)
+    without = check_bag(tmp_path / "b", 12)
+    assert without.restart_held == [] and without.restart_gaps == {}
+    c = check_bag(tmp_path / "b", 12, restarts={"mpc": 1})
+    assert c.complete and c.restart_gaps == {"mpc": [(5, 6)]} and c.restart_held == [5, 6]
+    assert c.restart_lines() == ["mpc away for step(s) 5-6"]
+
+
+def test_more_gaps_than_restarts_excuse_nothing(tmp_path, ros_available):
+    from sfc_experiments.completeness import check_bag
+
+    away = {("/sfc/mpc/diagnostics", k) for k in (3, 8)}
+    write_run(tmp_path / "b", 12, drop=away, held=(3, 8), diagnostics=True)
+    assert check_bag(tmp_path / "b", 12, restarts={"mpc": 1}).restart_held == []
+    assert check_bag(tmp_path / "b", 12, restarts={"mpc": 2}).restart_held == [3, 8]
+    # a bag without the MPC's diagnostics at all: no step of it is a restart's gap
+    write_run(tmp_path / "nodiag", 12, held=(3,))
+    assert check_bag(tmp_path / "nodiag", 12, restarts={"mpc": 1}).restart_held == []
+
+
+def test_missing_states_while_the_restarted_estimator_was_away_are_excused(tmp_path, ros_available):
+    from sfc_experiments.completeness import check_bag
+
+    away = {("/sfc/estimator/narx_state", k) for k in (4, 5, 6)} | {("/sfc/mpc/diagnostics", k) for k in (4, 5, 6)}
+    write_run(tmp_path / "b", 12, drop=away, held=(4, 5), diagnostics=True)
+    assert not check_bag(tmp_path / "b", 12).complete
+    c = check_bag(tmp_path / "b", 12, restarts={"estimator": 1})
+    assert c.complete, c.lines()
+    assert c.restart_gaps == {"estimator": [(4, 6)]} and c.restart_held == [4, 5]
+
+
+def test_the_verdict_names_restarts_and_accepts_only_their_held_steps():
+    from sfc_experiments.verdict import judge
+
+    v = judge({"applied_hold_steps": 2, "restart_held_steps": 2}, restarts=("mpc died (killed by SIGKILL) ...",))
+    assert v.accepted and v.restart_held_steps == 2
+    assert v.notes() == ("restart: mpc died (killed by SIGKILL) ...",
+                         "2 step(s) held while a restarted node was away (accepted)")
+    v = judge({"applied_hold_steps": 3, "restart_held_steps": 2}, restarts=("mpc ...",))
+    assert not v.accepted and "1 step(s) held the previous setpoint" in v.reason
+    assert "besides 2 while a restarted node was away" in v.reason
+
+
+# ------------------------------------------------------------------------------ sfc run --kill
+def _run(tmp_path, domain, *args, steps=30, timeout=600):
+    out = tmp_path / "bag"
+    p = subprocess.run([SFC, "run", "--model", "nn", "--steps", str(steps), "--out", str(out),
+                        "--domain-id", str(domain), *args], capture_output=True, text=True, timeout=timeout)
+    return p, out
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("role", ["mpc", "estimator"])
+def test_a_killed_mpc_or_estimator_comes_back_and_the_run_completes(tmp_path, ros_domain, role):
+    """SIGKILL at step 12 of 34: the run goes on to its end, exit 0 (a loaded machine included: the
+    held steps of the restart are its cost, accepted), the restart is named on stdout and in the
+    bag's metadata, the bag is complete, and the role's second process answered the steps after."""
+    from sfc_bags.reader import open_bag
+
+    p, bag = _run(tmp_path, ros_domain, "--kill", f"{role}:12")
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert "Traceback" not in p.stderr
+    assert f"--kill {role}:12: {role} (pid" in p.stdout and "SIGKILLed at step 12" in p.stdout
+    assert f"restart: {role} died (killed by SIGKILL)" in p.stdout
+    reader = open_bag(bag)
+    assert reader.run_end["end"] == "completed" and reader.run_end["verdict"] == "accepted"
+    assert [r.split(" died")[0] for r in reader.run_end["restarts"]] == [role]
+    # two processes signed the role's output: the sequence restarts from the wall clock
+    topic = "/sfc/mpc/diagnostics" if role == "mpc" else "/sfc/estimator/narx_state"
+    seqs = [(m.step, m.signer_sequence) for _, m in reader.decoded([topic])]
+    jumps = [k for (_, a), (k, b) in zip(seqs, seqs[1:]) if b - a > 1_000_000]
+    assert len(jumps) == 1 and jumps[0] >= 12, seqs
+    assert max(k for k, _ in seqs) >= 33           # the second one answered to the end
+
+
+@pytest.mark.ros
+def test_a_killed_plant_ends_the_run(tmp_path, ros_domain):
+    """The plant has no restart policy (no checkpoint to resume from yet): its death ends the run
+    with exit 1 and the end of its log, and the bag says the run stopped."""
+    from sfc_bags.reader import open_bag
+
+    p, bag = _run(tmp_path, ros_domain, "--kill", "plant:5")
+    assert p.returncode == 1, p.stdout[-3000:] + p.stderr[-3000:]
+    assert "restart:" not in p.stdout
+    assert "plant exited with -9" in p.stderr or "plant died" in p.stderr, p.stderr[-2000:]
+    assert open_bag(bag).run_end["end"] == "stopped"
+
+
+@pytest.mark.parametrize("kill,problem", [
+    ("mpc", "--kill mpc: ROLE:STEP"),
+    ("mpc:x", "--kill mpc:x: ROLE:STEP"),
+    ("operator:3", "--kill operator:3: no 'operator' node in this run"),
+    ("mpc:40", "--kill mpc:40: step 40 is not a step of this run before its last"),
+])
+def test_a_kill_that_cannot_happen_is_refused_before_any_node(tmp_path, kill, problem):
+    p, bag = _run(tmp_path, 0, "--kill", kill, steps=30, timeout=120)
+    assert p.returncode == 2, p.stderr
+    assert p.stderr.strip().count("\n") == 0 and problem in p.stderr, p.stderr
+    assert not bag.exists() and not (tmp_path / "bag.logs").exists()
+
+
+def test_kill_is_in_sfc_run_help():
+    p = subprocess.run([sys.executable, "-m", "sfc_cli", "run", "--help"], capture_output=True, text=True,
+                       cwd=ROOT, env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
+    assert "--kill ROLE:STEP" in p.stdout, p.stdout + p.stderr
