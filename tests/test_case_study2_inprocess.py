@@ -47,8 +47,8 @@ def _inprocess_in_worker(scenario, model):
 
 @pytest.mark.parametrize("model", [
     "cqr",
-    "nn",
-    "bll",
+    pytest.param("nn", marks=pytest.mark.slow),     # 10 s each; CQR (three scenarios) in the default suite
+    pytest.param("bll", marks=pytest.mark.slow),
 ])
 def test_inprocess_loop_is_bit_identical_to_the_ros_graph(tmp_path, ros_domain, model):
     from sfc_experiments import RunRequest, run_experiment

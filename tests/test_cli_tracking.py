@@ -156,6 +156,7 @@ def compare(tmp_path, domain, scenario, seed=1, timeout=900):
 
 
 @pytest.mark.ros
+@pytest.mark.slow       # 32 s (make demo runs it); the open-loop node and the tracking KPIs have default tests
 def test_compare_open_loop_writes_the_errors_and_the_figures(tmp_path, ros_domain):
     scenario = tracking_scenario(tmp_path, 8, [(4, 0.004)])
     out, runs, stdout = compare(tmp_path, ros_domain, scenario)

@@ -107,6 +107,7 @@ def _steps(bag, end_ns=None) -> dict:
             if raw.topic != "/sfc/setpoint" or m.source in ("mpc", "fallback")}
 
 
+@pytest.mark.slow       # 26 s; a SIGKILLed recorder's bag: tests/test_bags_crash.py in the default suite
 def test_sigkill_of_the_recorder_loses_at_most_one_control_step(tmp_path, ros_domain):
     """Two recorders on sfc run's graph; one is SIGKILLed mid-run and its bag repaired: of what the
     other one recorded before the kill, only the messages of one step may be missing."""

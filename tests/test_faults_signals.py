@@ -223,7 +223,8 @@ def test_an_idle_estimator_stops_at_once(tmp_path, ros_domain):
     assert "further signal(s) ignored" not in est.output()      # one signal was enough
 
 
-@pytest.mark.parametrize("delay_s", [0.0, 0.01, 0.02, 0.05, 0.08, 0.15, 0.3, 0.6, 1.0, 1.5, 2.5])
+@pytest.mark.parametrize("delay_s", [0.0, 0.05, 0.3, 1.0, 2.5] + [      # the others slow (3 s each)
+    pytest.param(d, marks=pytest.mark.slow) for d in (0.01, 0.02, 0.08, 0.15, 0.6, 1.5)])
 def test_sigint_at_any_start_up_delay(tmp_path, ros_domain, delay_s):
     """A sweep over the start-up (interpreter, imports, rclpy.init, construction), each node."""
     with Graph(ros_domain, str(tmp_path / "logs")) as graph:

@@ -40,6 +40,7 @@ def test_busy_port_gives_one_line_and_exit_code_2(tmp_path, ros_domain):
     assert lines[0].startswith(f"sfc_foxglove: cannot serve ws://127.0.0.1:{port}: port {port} is already in use")
 
 
+@pytest.mark.slow       # 19 s; the bridge serving the loop and its refusals stay in the default suite
 def test_slow_and_vanishing_clients_leave_the_bridge_and_the_plant_running(tmp_path, ros_domain):
     with Graph(ros_domain, str(tmp_path / "logs")) as graph:
         bridge, url = start_bridge(graph, message_backlog_size=64, discovery_period_s=0.2)

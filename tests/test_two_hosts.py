@@ -223,6 +223,7 @@ def test_case_study_across_two_hosts_gives_the_applied_setpoints_of_one(tmp_path
 
 
 @needs_root
+@pytest.mark.slow       # 25 s; the default suite keeps the loop across the link and the fault checks
 @pytest.mark.skipif(not two_hosts.loss_tool(), reason="packet loss needs nftables or iptables "
                                                        "(apt-get install nftables)")
 def test_thirty_percent_loss_both_ways_misses_no_step(tmp_path, ros_domain, one_host):

@@ -32,6 +32,7 @@ MODULES = (
     "sfc_bench.graph",
     "sfc_bench.two_hosts",
     "sfc_bench.authority",
+    "sfc_bench.restarts",
     "sfc_bench.bags",
     "sfc_bench.soak",
     "sfc_bench.foxglove",
