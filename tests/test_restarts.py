@@ -151,3 +151,15 @@ def test_kill_is_in_sfc_run_help():
     p = subprocess.run([sys.executable, "-m", "sfc_cli", "run", "--help"], capture_output=True, text=True,
                        cwd=ROOT, env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
     assert "--kill ROLE:STEP" in p.stdout, p.stdout + p.stderr
+
+
+@pytest.mark.ros
+def test_sweep_names_the_restart_under_table_2(tmp_path, ros_domain):
+    """A user who kills the MPC during ``make demo`` (``sfc sweep --case-study 1``): the sweep goes
+    on, Table 2 is printed and the restart is named under it; exit 0."""
+    p = subprocess.run([SFC, "sweep", "--case-study", "1", "--models", "nn", "--steps", "30", "--kill", "mpc:12",
+                        "--out-dir", str(tmp_path / "sweep"), "--domain-id", str(ros_domain)],
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    table_at = p.stdout.index("steps violating d90")
+    assert "NN: restart: mpc died (killed by SIGKILL)" in p.stdout[table_at:], p.stdout[-3000:]

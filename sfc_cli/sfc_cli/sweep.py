@@ -88,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:
         by_seed.setdefault(seed, {})[model] = dict(run.kpis, wall_s=run.wall_s)
         verdicts_by[(seed, model)] = run.verdict
         print(f"  done in {run.wall_s:.0f} s wall; {run.verdict.label()}", flush=True)
+        for note in run.verdict.notes():        # a restart: named, and what it cost
+            print(f"  {note}", flush=True)
     if seeds != [None]:
         return _seeds_table(out_dir, by_seed, verdicts_by)
     results = by_seed[None]
@@ -100,6 +102,9 @@ def main(argv: list[str] | None = None) -> int:
     with open(os.path.join(out_dir, "table2.json"), "w") as fh:
         json.dump({m: dict(k, verdict=verdicts[m].to_dict()) for m, k in results.items()}, fh, indent=2)
     print(f"\nbags and table: {out_dir}")
+    for model, verdict in verdicts.items():      # under Table 2: the restarts of each model's run
+        for note in verdict.notes():
+            print(f"{model.upper()}: {note}")
     rejected = {m: v for m, v in verdicts.items() if not v.accepted}
     for model, verdict in rejected.items():
         print(f"sfc sweep: {model}: {verdict.label()} (exit {int(verdict.exit_code)})", file=sys.stderr)
