@@ -97,7 +97,9 @@ TABLES = {
     ),
     "suite": (
         ("`make_test_s` (the default suite, `make test`, as `.ci/run` runs it on a clean clone)",
-         ("make_test_s",), "–"),
+         ("make_test_s",), "≤ 1200 s (20 min on 2 cores)"),
+        ("`make_test_passed` / `make_test_skipped` (the counts pytest printed in that run)",
+         ("make_test_passed", "make_test_skipped"), "–"),
     ),
 }
 

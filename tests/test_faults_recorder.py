@@ -147,3 +147,61 @@ def test_sigkill_of_the_recorder_loses_at_most_one_control_step(tmp_path, ros_do
     # and what the killed bag kept is the gap-free start of the run
     outlets = sorted(s for t, s in got if t == TOPIC)
     assert outlets == list(range(len(outlets))) and len(outlets) >= 15
+
+
+def test_a_recorder_stalled_through_the_last_steps_still_gets_every_sample(tmp_path, ros_domain):
+    """The end-of-run acknowledgement (sfc_ros.run.ACK_WAIT_S): the recorder stopped (SIGSTOP) from
+    step 10 of 33 until 4 s after the plant's last step, so the plant, the estimator and the MPC
+    finish and are stopped while 23 steps of their samples wait unacknowledged. Their teardown waits
+    for the acknowledgements (at most ACK_WAIT_S), so once the recorder runs again it gets
+    everything: the bag is complete, every step of every node."""
+    import os
+
+    from sfc_contract.scenario import load_scenario
+    from sfc_experiments.completeness import check_bag
+    from sfc_experiments.steps import StepWatch
+
+    bag = tmp_path / "bag"
+    run = subprocess.Popen([os.path.join(os.path.dirname(os.path.dirname(__file__)), "bin", "sfc"), "run",
+                            "--model", "nn", "--steps", "30", "--out", str(bag), "--domain-id", str(ros_domain)],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    stalled = {}
+
+    def on_step(k):
+        if k >= 10 and not stalled:
+            pid = _recorder_pid(str(bag))
+            os.kill(pid, signal.SIGSTOP)
+            stalled["pid"], stalled["at"] = pid, time.monotonic()
+
+    watch = StepWatch(ros_domain, on_step=on_step)
+    try:
+        deadline = time.monotonic() + 300
+        while "pid" not in stalled and time.monotonic() < deadline and run.poll() is None:
+            time.sleep(0.05)
+        assert "pid" in stalled, "the run ended before step 10 was seen"
+        plant_log = tmp_path / "bag.logs" / "plant.log"
+        while "reached at" not in plant_log.read_text() and time.monotonic() < deadline:
+            time.sleep(0.05)               # the plant has published its last step
+        time.sleep(4.0)                    # the others finish and wait for the recorder's acks
+        os.kill(stalled["pid"], signal.SIGCONT)
+        out, err = run.communicate(timeout=300)
+    finally:
+        watch.close()
+        if "pid" in stalled:
+            try:
+                os.kill(stalled["pid"], signal.SIGCONT)
+            except ProcessLookupError:
+                pass
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 0, out[-2000:] + err[-3000:]
+    c = check_bag(bag, load_scenario("case_study_1").with_overrides(control_steps=30).max_steps)
+    assert c.complete, c.lines()
+
+
+def _recorder_pid(bag: str) -> int:
+    """The pid of the recorder node writing ``bag`` (its command line names the bag)."""
+    p = subprocess.run(["pgrep", "-f", f"recorder_node .*output_dir:='{bag}'"], capture_output=True, text=True)
+    pids = [int(x) for x in p.stdout.split()]
+    assert len(pids) == 1, (pids, p.stderr)
+    return pids[0]

@@ -102,10 +102,20 @@ def _run(tmp_path, domain, *args, steps=30, timeout=600):
 def test_a_killed_mpc_or_estimator_comes_back_and_the_run_completes(tmp_path, ros_domain, role):
     """SIGKILL at step 12 of 34: the run goes on to its end, exit 0 (a loaded machine included: the
     held steps of the restart are its cost, accepted), the restart is named on stdout and in the
-    bag's metadata, the bag is complete, and the role's second process answered the steps after."""
+    bag's metadata, the bag is complete, and the role's second process answered the steps after.
+    The MPC's case runs as a user who kills it during ``make demo`` would see it: ``sfc sweep
+    --case-study 1`` goes on, prints Table 2 and names the restart under it."""
     from sfc_bags.reader import open_bag
 
-    p, bag = _run(tmp_path, ros_domain, "--kill", f"{role}:12")
+    if role == "mpc":
+        p = subprocess.run([SFC, "sweep", "--case-study", "1", "--models", "nn", "--steps", "30", "--kill",
+                            "mpc:12", "--out-dir", str(tmp_path / "sweep"), "--domain-id", str(ros_domain)],
+                           capture_output=True, text=True, timeout=600)
+        bag = tmp_path / "sweep" / "nn"
+        table_at = p.stdout.find("steps violating d90")
+        assert table_at > 0 and "NN: restart: mpc died (killed by SIGKILL)" in p.stdout[table_at:], p.stdout[-3000:]
+    else:
+        p, bag = _run(tmp_path, ros_domain, "--kill", f"{role}:12")
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert "Traceback" not in p.stderr
     assert f"--kill {role}:12: {role} (pid" in p.stdout and "SIGKILLed at step 12" in p.stdout
@@ -119,9 +129,14 @@ def test_a_killed_mpc_or_estimator_comes_back_and_the_run_completes(tmp_path, ro
     jumps = [k for (_, a), (k, b) in zip(seqs, seqs[1:]) if b - a > 1_000_000]
     assert len(jumps) == 1 and jumps[0] >= 12, seqs
     assert max(k for k, _ in seqs) >= 33           # the second one answered to the end
+    # the restarted node said so on /rosout, which the bag holds
+    node_name = {"mpc": "sfc_mpc_node", "estimator": "sfc_estimator"}[role]
+    said = [m.msg for _, m in reader.decoded(["/rosout"]) if m.name == node_name and "restarted" in m.msg]
+    assert said and said[0].startswith("restarted (incarnation 1) by its supervisor"), said
 
 
 @pytest.mark.ros
+@pytest.mark.slow       # 19 s: a node's death ending the run is the behaviour of every earlier round
 def test_a_killed_plant_ends_the_run(tmp_path, ros_domain):
     """The plant has no restart policy (no checkpoint to resume from yet): its death ends the run
     with exit 1 and the end of its log, and the bag says the run stopped."""
@@ -152,14 +167,3 @@ def test_kill_is_in_sfc_run_help():
                        cwd=ROOT, env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
     assert "--kill ROLE:STEP" in p.stdout, p.stdout + p.stderr
 
-
-@pytest.mark.ros
-def test_sweep_names_the_restart_under_table_2(tmp_path, ros_domain):
-    """A user who kills the MPC during ``make demo`` (``sfc sweep --case-study 1``): the sweep goes
-    on, Table 2 is printed and the restart is named under it; exit 0."""
-    p = subprocess.run([SFC, "sweep", "--case-study", "1", "--models", "nn", "--steps", "30", "--kill", "mpc:12",
-                        "--out-dir", str(tmp_path / "sweep"), "--domain-id", str(ros_domain)],
-                       capture_output=True, text=True, timeout=600)
-    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
-    table_at = p.stdout.index("steps violating d90")
-    assert "NN: restart: mpc died (killed by SIGKILL)" in p.stdout[table_at:], p.stdout[-3000:]

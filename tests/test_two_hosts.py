@@ -301,6 +301,7 @@ def test_a_fault_the_run_did_not_complete_rejects_it_with_exit_3():
 
 
 @needs_root
+@pytest.mark.slow       # 36 s; the faults at or after the last step are refused up front in the default suite
 def test_faults_the_run_ends_before_are_errors_the_run_reports(tmp_path, ros_domain):
     """The link down at step 5 for 600 s and host B killed 600 s after step 0, in a run whose last
     step is 9 (4 warm-up + 6 control steps, the plant waiting 1 s per step): the run ends with the

@@ -14,8 +14,14 @@ mapping sets one, the controller runs with ``deadline_s`` 0 (:data:`NO_DEADLINE_
 set by the graph specification, sfc_contract.graph, so that ``ros2 launch`` runs the same); a
 deadline the scenario sets and an answer passes is an item of the verdict.
 
-Faults across the nodes' network (``RunRequest.faults``: ``sfc run --two-hosts --link-down`` /
-``--kill-side``, applied by the request's network) are scheduled at plant steps. One that cannot
+A node that dies during the run is restarted when its role's policy allows it
+(sfc_contract.graph.RestartPolicy: the MPC and the estimator), else the run fails; every restart
+is in the result, the verdict and the bag's metadata, and the steps the plant held while the
+restarted node was away are its cost (:mod:`.completeness`).
+
+Faults (``RunRequest.faults``) are scheduled at plant steps: across the nodes' network (``sfc run
+--two-hosts --link-down`` / ``--kill-side``, applied by the request's network) or on this host
+(``sfc run --kill ROLE:STEP``, :mod:`.faults`). One that cannot
 happen is an error, never silence: scheduled at or after the run's last step, a ConfigError before
 any node starts (:func:`check_faults`); not happened in full when the run ended (the network's
 ``unfinished()``), an item of the verdict.

@@ -231,6 +231,7 @@ class Graph:
         if old.alive():
             raise RuntimeError(f"node {name} (pid {old.pid}) is still running")
         cmd, env, hold = old.start_args
+        env = dict(env, **{RESTART_ENV: str(old.incarnation + 1)})     # the node says so on /rosout
         with open(old.log_path, "a") as log:
             log.write(f"\n--- {name} restarted (incarnation {old.incarnation + 1}) after exit "
                       f"{old.popen.returncode} ---\n")
@@ -283,6 +284,10 @@ class Graph:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+#: the environment variable a restarted node finds its incarnation in (sfc_ros.run.run_node logs it)
+RESTART_ENV = "SFC_RESTART_INCARNATION"
 
 
 def _spawn(cmd, env, hold_signals: bool, log_path: str, mode: str) -> subprocess.Popen:

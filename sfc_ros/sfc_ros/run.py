@@ -185,6 +185,7 @@ def _run(node_factory, name_for_errors: str, args=None, executor=None, *, signal
                 # a name the node does not know, given with -p or in a params file: refused
                 refuse_unknown_parameters(node, sys.argv if args is None else args)
                 lock_parameters(node)   # every parameter read-only at run time (docs/authority.md)
+                _say_restarted(node)
         except config_errors + USER_PARAMETER_ERRORS as exc:
             signals.phase = "teardown"
             if not signals.stop_requested:      # else: stopped while the node was being built
@@ -231,6 +232,18 @@ def _run(node_factory, name_for_errors: str, args=None, executor=None, *, signal
         signals.phase = "teardown"
         rc = _teardown(ex, node, on_exit, name_for_errors, error_prefix, run_errors, rc)
     return rc
+
+
+def _say_restarted(node) -> None:
+    """A node its supervisor started again (sfc_ros.launcher.Graph.restart sets RESTART_ENV) says so
+    once it is built: a warning on its log and /rosout, so the bag and the live view carry the
+    restart beside the run's own record of it."""
+    from sfc_ros.launcher import RESTART_ENV
+
+    incarnation = os.environ.get(RESTART_ENV, "")
+    if incarnation:
+        node.get_logger().warn(f"restarted (incarnation {incarnation}) by its supervisor: the previous "
+                               "process of this node died")
 
 
 def describe_error(exc: BaseException) -> str:
