@@ -165,7 +165,8 @@ def _recorded(rows: list) -> str:
     """Where the figures of one table row come from: commit, date, and the load or 'seeded'."""
     seen = []
     for r in rows:
-        how = "seeded" if r["source"].startswith("seeded") else "`sfc bench`"
+        how = "seeded" if r["source"].startswith("seeded") else \
+            "`.ci/run`" if r["source"].startswith(".ci/run") else "`sfc bench`"
         load = f", load {r['load_avg']}" if r["load_avg"] else ""
         text = f"{r['commit']} {r['date'][:10]} ({how}{load})"
         if text not in seen:

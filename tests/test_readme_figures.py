@@ -81,6 +81,8 @@ def test_results_file_rows_say_where_each_figure_comes_from():
         assert r["unit"] and r["source"], r
         if r["source"].startswith("seeded"):
             assert re.search(r"(README\.md|docs/[a-z_0-9]+\.md) at [0-9a-f]{7}", r["source"]), r
+        elif r["source"].startswith(".ci/run"):      # the suite's own figures: what pytest printed
+            assert r["figure"].startswith("make_test_") and "pytest's last line: " in r["source"], r
         else:
             # sfc bench, or one benchmark module run directly (python -m <module> ...)
             assert (r["source"].startswith("sfc bench") or r["source"].startswith(f"python -m {r['module']}")) \
