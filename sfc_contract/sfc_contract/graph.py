@@ -126,7 +126,7 @@ def restartable_env() -> Dict[str, str]:
 #: setpoint (lockstep misses: the restart's cost, named by the verdict). A restarted MPC is sent
 #: the estimator's latest state as soon as it subscribes (the state's writer publishes it again to
 #: a new reader) and answers it; a restarted estimator fills its NARX history from the plant's
-#: next ``LAG`` samples (sfc_contract.narx), so its restart costs about that many held steps.
+#: next ``LAG`` samples (sfc_contract.narx), which the MPC answers with its fallback (sfc_bench.restarts).
 #: Not the plant (it owns the clock and its particles: no checkpoint to resume from yet), not the
 #: recorder (a new recorder would start another bag) and not the bridge (a new one listens on a
 #: new port when the first took any free one).
