@@ -38,8 +38,9 @@ KINDS = {
 CONTROLLER_SOURCES = ("mpc", "fallback")
 #: how many missing steps a line names
 FIRST_N = 8
-#: role -> (the topic whose steps show it answered, the last step it answers relative to max_steps)
-RESTART_OUTPUTS = {"mpc": (topics.MPC_DIAGNOSTICS, -1), "estimator": (topics.NARX_STATE, 0)}
+#: role -> (the kind of :func:`steps_in_bag` whose steps show it answered, the last step it answers
+#: relative to max_steps): the MPC's diagnostics, the estimator's NARX states
+RESTART_OUTPUTS = {"mpc": ("mpc_diagnostics", -1), "estimator": ("narx_state", 0)}
 
 
 @dataclass
@@ -163,8 +164,8 @@ def check_bag(bag, max_steps: int, keyring_file: str = "",
     for role, count in sorted(dict(restarts or {}).items()):
         if role not in RESTART_OUTPUTS or count <= 0:
             continue
-        topic, last = RESTART_OUTPUTS[role]
-        answered = present["mpc_diagnostics" if topic == topics.MPC_DIAGNOSTICS else "narx_state"]
+        kind, last = RESTART_OUTPUTS[role]
+        answered = present[kind]
         gaps = _gaps([k for k in range(0, int(max_steps) + last + 1) if k not in answered])
         if answered and len(gaps) <= count:       # a role that never answered: no restart's gap
             result.restart_gaps[role] = gaps
