@@ -76,11 +76,15 @@ def test_bridge_serves_the_closed_loop_as_the_bag_records_it(tmp_path, ros_domai
             client.run_until(lambda c: False, 1.5)
             channels = {t: client.channel_for(t) for t in TOPICS}
             received = list(client.messages)
+            seen = {"closed": client.closed, "counts": dict(client.counts), "statuses": list(client.statuses),
+                    "subscriptions": dict(client.subscriptions),
+                    "channels": {c: ch["topic"] for c, ch in client.channels.items()}}
             clock_ns = client.time_ns
             assert client.server_info is not None and "parameters" in client.server_info["capabilities"]
         codes = graph.stop()
     assert codes["bridge"] == 0, bridge.tail()
     assert "Traceback" not in bridge.output()
+    assert not seen["closed"], ("the bridge closed the client's connection", seen, bridge.tail())
 
     reader = open_bag(bag)
     assert reader.complete
@@ -101,7 +105,7 @@ def test_bridge_serves_the_closed_loop_as_the_bag_records_it(tmp_path, ros_domai
             assert msg.step not in by_step_live, f"{topic}: step {msg.step} twice"
             by_step_live[msg.step] = (m, msg)
         by_step_bag = {reader.decode(r).step: r for r in recorded}
-        assert sorted(by_step_live) == sorted(by_step_bag), topic
+        assert sorted(by_step_live) == sorted(by_step_bag), (topic, seen, bridge.tail())
         for step, raw in by_step_bag.items():
             m, msg = by_step_live[step]
             assert m.payload == raw.data, f"{topic} step {step}: other bytes than in the bag"
