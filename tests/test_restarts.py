@@ -1,9 +1,9 @@
 """Crash and restart (sfc_contract.graph RestartPolicy, sfc_experiments.api's supervision): the
 policy's arithmetic, the restart's cost read from a bag (sfc_experiments.completeness), the
 verdict that names restarts, and -- through the real node graph -- ``sfc run --kill ROLE:STEP``:
-the MPC and the estimator SIGKILLed mid-run come back and the run completes; the plant, which
-has no restart policy yet, ends the run as before. The MPC case also under ``ros2 launch``
-(launch_ros respawn)."""
+the MPC and the estimator SIGKILLed mid-run come back and the run completes; the plant comes back
+from its checkpoint and the bag's outlets are those of the same run uninterrupted. The MPC case
+also under ``ros2 launch`` (launch_ros respawn)."""
 from __future__ import annotations
 
 import os
@@ -32,9 +32,11 @@ def test_policy_allows_at_most_n_restarts_in_a_window():
 
 
 def test_which_roles_restart():
-    """The MPC and the estimator come back; the plant (its clock and particles: no checkpoint
-    yet), the recorder (it would start another bag), the bridge and the open loop do not."""
-    assert {r for r, p in RESTART_POLICIES.items() if p.restart} == {"mpc", "estimator"}
+    """The MPC and the estimator come back; the plant too, from its checkpoint, which only ``sfc
+    run`` keeps (no launch respawn); the recorder (it would start another bag), the bridge and the
+    open loop do not."""
+    assert {r for r, p in RESTART_POLICIES.items() if p.restart} == {"mpc", "estimator", "plant"}
+    assert {r for r, p in RESTART_POLICIES.items() if p.restart and p.launch_respawn} == {"mpc", "estimator"}
     # the delay outlasts the short DDS lease of fastdds_restartable.xml (its ghost must be gone)
     text = open(os.path.join(ROOT, "sfc_bringup", "config", "fastdds_restartable.xml")).read()
     assert "<leaseDuration><sec>4</sec>" in text
@@ -135,18 +137,42 @@ def test_a_killed_mpc_or_estimator_comes_back_and_the_run_completes(tmp_path, ro
     assert said and said[0].startswith("restarted (incarnation 1) by its supervisor"), said
 
 
-@pytest.mark.ros
-@pytest.mark.slow       # 19 s: a node's death ending the run is the behaviour of every earlier round
-def test_a_killed_plant_ends_the_run(tmp_path, ros_domain):
-    """The plant has no restart policy (no checkpoint to resume from yet): its death ends the run
-    with exit 1 and the end of its log, and the bag says the run stopped."""
+def _outlets(bag):
+    """Step -> what the plant measured at it (the signature aside: a new process signs anew)."""
     from sfc_bags.reader import open_bag
 
-    p, bag = _run(tmp_path, ros_domain, "--kill", "plant:5")
-    assert p.returncode == 1, p.stdout[-3000:] + p.stderr[-3000:]
-    assert "restart:" not in p.stdout
-    assert "plant exited with -9" in p.stderr or "plant died" in p.stderr, p.stderr[-2000:]
-    assert open_bag(bag).run_end["end"] == "stopped"
+    out = {}
+    for _, m in open_bag(bag).decoded(["/sfc/plant/outlet"]):
+        row = (m.header.stamp.sec, m.header.stamp.nanosec, m.t_pm_k, m.t_tm_k, m.c_pm_kgkg, m.d10_m,
+               m.d50_m, m.d90_m, m.particle_count)
+        assert out.setdefault(m.step, row) == row, f"step {m.step} published twice, differently"
+        out[m.step] = row
+    return out
+
+
+@pytest.mark.ros
+def test_a_killed_plant_resumes_from_its_checkpoint_and_loses_no_plant_time(tmp_path, ros_domain):
+    """SIGKILL of the plant at step 8 of 20: ``sfc run`` restarts it, it resumes from its
+    checkpoint (the step it had reached, not a new steady state), the run completes with the
+    restart named, and every outlet in the bag equals the same run's without the kill (same seed):
+    a restart costs wall time, not plant time."""
+    from sfc_bags.reader import open_bag
+
+    (tmp_path / "killed").mkdir()
+    (tmp_path / "uninterrupted").mkdir()
+    p, bag = _run(tmp_path / "killed", ros_domain, "--kill", "plant:8", steps=20)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert "restart: plant died (killed by SIGKILL)" in p.stdout, p.stdout[-3000:]
+    reader = open_bag(bag)
+    assert reader.run_end["end"] == "completed" and reader.run_end["verdict"] == "accepted"
+    assert [r.split(" died")[0] for r in reader.run_end["restarts"]] == ["plant"]
+    said = [m.msg for _, m in reader.decoded(["/rosout"]) if m.name == "sfc_plant" and "resumed" in m.msg]
+    assert len(said) == 1 and said[0].startswith("resumed from the checkpoint at step "), said
+    p2, ref = _run(tmp_path / "uninterrupted", ros_domain, steps=20)
+    assert p2.returncode == 0, p2.stdout[-3000:] + p2.stderr[-3000:]
+    killed, uninterrupted = _outlets(bag), _outlets(ref)
+    assert sorted(killed) == list(range(len(uninterrupted))) and len(killed) > 20
+    assert killed == uninterrupted
 
 
 @pytest.mark.parametrize("kill,problem", [

@@ -9,6 +9,7 @@ sfc_plant:
     model_params_file: ""            # '' = PlantParams() defaults (== config/plant_model.yaml)
     initial_state: steady            # 'steady' or a state file saved with Simulator.save_state
     steady_max_duration_s: 20000.0   # initial_state=steady: longest simulated run to steady state
+    checkpoint_file: ""              # the whole state saved at each step; a restarted plant resumes from it (sfc run sets it)
     seed: 0                          # simulator seed (seed crystals, outlet reduction) and noise
     sample_time_s: 50.0              # a multiple of the simulator's 5 s step, 5 .. 3600
     mode: lockstep                   # lockstep | realtime

@@ -25,7 +25,7 @@ in-process runner use. In this file:
     after the run needs them). Only a launch killed outright (SIGKILL) leaves them there.
 
 * a node whose role has a restart policy (sfc_contract.graph.RESTART_POLICIES: the MPC and the
-  estimator) is respawned when it dies (launch_ros ``respawn``, ``respawn_delay`` the policy's
+  estimator; the plant resumes from its checkpoint under ``sfc run`` only) is respawned when it dies (launch_ros ``respawn``, ``respawn_delay`` the policy's
   delay; launch counts no restarts, ``sfc run`` does), in the short-lease DDS profile
   ``config/fastdds_restartable.xml`` so that its ghost has left before it comes back.
 
@@ -215,11 +215,12 @@ def generate_launch_description():
         # the role's restart policy (sfc_contract.graph): launch_ros respawns a node that exits
         # while the launch runs (no count of restarts), after the delay its ghost needs to leave
         restart = RESTART_POLICIES[role]
+        respawn = restart.restart and restart.launch_respawn
         nodes[role] = Node(package=package, executable=executable, name=name, output="screen",
                            parameters=[*files, LaunchConfiguration(VALUES.format(role))],
-                           condition=CONDITIONS.get(role), respawn=restart.restart,
-                           respawn_delay=restart.delay_s if restart.restart else None,
-                           additional_env=restartable_env() if restart.restart else None)
+                           condition=CONDITIONS.get(role), respawn=respawn,
+                           respawn_delay=restart.delay_s if respawn else None,
+                           additional_env=restartable_env() if respawn else None)
     end = RegisterEventHandler(OnProcessExit(
         target_action=nodes["plant"],
         on_exit=[EmitEvent(event=Shutdown(reason=f"{NODE_TABLE['plant'][2]} finished"))]))

@@ -92,11 +92,14 @@ class RestartPolicy:
     OOM killer): restart it after ``delay_s`` wall seconds, at most ``max_restarts`` times within
     any ``window_s`` wall seconds (a node that keeps dying is given up: the run fails as without a
     policy). ``sfc run`` (sfc_experiments.api) supervises by it; the launch file gives
-    launch_ros ``respawn`` / ``respawn_delay`` from it (launch counts no restarts)."""
+    launch_ros ``respawn`` / ``respawn_delay`` from it (launch counts no restarts) unless
+    ``launch_respawn`` is False: a role that resumes from state its supervisor keeps for it (the
+    plant's checkpoint, which ``sfc run`` places in the run's log directory)."""
 
     restart: bool = False
     delay_s: float = 5.0
     max_restarts: int = 3
+    launch_respawn: bool = True
     window_s: float = 600.0
 
     def __post_init__(self):
@@ -127,14 +130,16 @@ def restartable_env() -> Dict[str, str]:
 #: the estimator's latest state as soon as it subscribes (the state's writer publishes it again to
 #: a new reader) and answers it; a restarted estimator fills its NARX history from the plant's
 #: next ``LAG`` samples (sfc_contract.narx), which the MPC answers with its fallback (sfc_bench.restarts).
-#: Not the plant (it owns the clock and its particles: no checkpoint to resume from yet), not the
-#: recorder (a new recorder would start another bag) and not the bridge (a new one listens on a
-#: new port when the first took any free one).
+#: The plant restarts under ``sfc run`` only, where it has its checkpoint (sfc_plant.checkpoint: the
+#: run's log directory, a restart resumes at the step of the last checkpoint, so no plant time is
+#: lost and the outlets are those of an uninterrupted run); it is restarted when killed by a signal
+#: (its normal ends are exits). Not the recorder (a new recorder would start another bag) and not
+#: the bridge (a new one listens on a new port when the first took any free one).
 RESTART_POLICIES: Dict[str, RestartPolicy] = {
     "mpc": RestartPolicy(restart=True),
     "open_loop": RestartPolicy(restart=False),      # its one plan is the run: no second one
     "estimator": RestartPolicy(restart=True),
-    "plant": RestartPolicy(restart=False),
+    "plant": RestartPolicy(restart=True, launch_respawn=False),
     "recorder": RestartPolicy(restart=False),
     "bridge": RestartPolicy(restart=False),
 }

@@ -375,6 +375,8 @@ def _run_graph_nodes(request: RunRequest, scenario: Scenario, out: str, log_dir:
     # (recorder.keyring: every producer's, to check the bag)
     rings = provision_keyrings(log_dir, roles=("plant", "estimator", "mpc", "recorder"))
     spec = graph_spec(request, scenario, out, fresh_key_file(os.path.join(log_dir, "authority.key")), rings)
+    # the plant's checkpoint (sfc_plant.checkpoint), where its restart resumes: this run's own
+    spec = spec.with_parameters("plant", checkpoint_file=os.path.join(log_dir, PLANT_CHECKPOINT))
     solver = requested_solver(spec)
     from .faults import LocalFaults
 
@@ -461,19 +463,22 @@ def _drive(graph, spec, network, request: RunRequest, t0: float, log_dir: str, r
             graph.start_spec(node, **network.placement(node.role))
         else:                       # a node restarted when it dies: a short DDS lease (its ghost)
             graph.start_spec(node, env=restartable_env() if node.restart.restart else None)
-    end = graph.node(spec.end_role)
     deadline = t0 + request.timeout_s
     last_report = t0
     policies = {n.role: n.restart for n in spec.nodes}
     restarted_at: dict = {}                 # name -> monotonic times of its restarts
     due: dict = {}                          # name -> (monotonic time its restart is due, when it died)
-    while end.alive():
+    while True:
+        end = graph.node(spec.end_role)     # a restarted end node is a new process
+        if not end.alive() and not (end.name in due or _killed_restartable(end, policies, restarted_at)):
+            break
         if time.monotonic() > deadline:
             raise TimeoutError(f"closed loop did not finish in {request.timeout_s} s; logs in {log_dir}")
-        if network is not None:
+        if network is not None and end.alive():
             network.tick(end)
         for node in list(graph.nodes):
-            if node is end or node.alive():
+            if node.alive() or (node is end and node.name not in due
+                                and not _killed_restartable(node, policies, restarted_at)):
                 continue
             if network is not None and network.remote(node):    # the other host's: the plant must notice
                 continue
@@ -497,6 +502,19 @@ def _drive(graph, spec, network, request: RunRequest, t0: float, log_dir: str, r
             print(f"  ... {last_report - t0:.0f} s wall", flush=True)
         time.sleep(0.2)
     return graph.stop(last=spec.stop_last)   # the recorder gets what the others send to the end
+
+
+#: the plant's checkpoint file in the run's log directory
+PLANT_CHECKPOINT = "plant.checkpoint"
+
+
+def _killed_restartable(node, policies, restarted_at) -> bool:
+    """The end node (the plant) ends the run when it exits; killed by a signal (a crash, SIGKILL,
+    the OOM killer) it is restarted instead when its policy allows (it resumes from its checkpoint)."""
+    policy = policies.get(node.name)
+    rc = node.popen.poll()
+    return (rc is not None and rc < 0 and policy is not None
+            and policy.allows(restarted_at.get(node.name, ()), time.monotonic()))
 
 
 def _controller_lost(graph, spec, codes) -> str:

@@ -129,6 +129,10 @@ class PlantNodeConfig:
         "0 = never", lo=0.0, hi=86400.0)
     steady_max_duration_s: float = param(
         20000.0, "initial_state=steady: simulate at most this long", lo=0.0, hi=1e6)
+    checkpoint_file: str = param(
+        "", "the plant's whole state is saved here before each step's outlet is published "
+        "(sfc_plant.checkpoint); a plant restarted by its supervisor (SFC_RESTART_INCARNATION set) "
+        "resumes from it. '' = no checkpoint")
     authority_key_file: str = param(
         "", "the deployment's command authority key file (hex, mode 0600; docs/authority.md): only "
         "setpoints signed with it by authority_controller (or, in manual command_mode, by "
@@ -221,6 +225,24 @@ def build_verifier(config: PlantNodeConfig, log: Callable[[str, str], None] = _n
     op_key = load_key(config.authority_operator_key_file, warn) if config.authority_operator_key_file else key
     return Verifier({authority_id(config.authority_controller): key,
                      authority_id(config.authority_operator): op_key})
+
+
+def resume_runner(config: PlantNodeConfig, log: Callable[[str, str], None] = _no_log):
+    """(runner, checkpoint meta) of the newest checkpoint in ``config.checkpoint_file``, or None
+    when there is none yet (the plant died before its first step). Raises
+    sfc_plant.checkpoint.CheckpointError (a ValueError) naming a file that holds no checkpoint."""
+    import os
+
+    from sfc_plant.checkpoint import read_plant_checkpoint, restore_runner
+
+    path = config.checkpoint_file
+    if not path or not os.path.exists(path):
+        return None
+    meta, arrays = read_plant_checkpoint(path)
+    schedule = FeedSchedule(config.w_cryst, config.feed_schedule_times_s, config.feed_schedule_w_cryst)
+    runner = restore_runner(meta, arrays, config.feed, schedule, config.measurement_noise_std, path)
+    log("info", f"checkpoint {path}: step {runner.step} at t={runner.t_s:.1f} s")
+    return runner, meta
 
 
 def build_runner(config: PlantNodeConfig, log: Callable[[str, str], None] = _no_log) -> PlantRunner:

@@ -118,6 +118,11 @@ class PlantLoop:
         self.k_published = -1
         self.pending: Optional[Flows] = None     # realtime: latest valid setpoint not yet applied
         self.step_event = ""                     # what happened at this step (for /diagnostics)
+        # checkpoint and resume (sfc_plant.checkpoint): called with the loop before each sample
+        self.checkpointer: Optional[Callable[["PlantLoop"], None]] = None
+        self.resumed_step: Optional[int] = None  # the step a restarted plant resumed at
+        self._resume_answer: Optional[Setpoint] = None   # a setpoint for it, received in start-up
+        self._resume_skipped = 0                 # older setpoints (the writers' history) skipped
         # wall times
         self.wait_started: Optional[float] = None
         self.started_wall = clock()
@@ -151,9 +156,10 @@ class PlantLoop:
 
     def steps_per_10s_wall(self) -> float:
         """Samples advanced per 10 s of wall time since step 0 was published."""
-        if self.first_sample_wall is None or self.runner.step == 0:
+        done = self.runner.step - (self.resumed_step or 0)
+        if self.first_sample_wall is None or done == 0:
             return 0.0
-        return 10.0 * self.runner.step / max(self.clock() - self.first_sample_wall, 1e-9)
+        return 10.0 * done / max(self.clock() - self.first_sample_wall, 1e-9)
 
     def step_diagnostics(self) -> Tuple[Tuple[str, str], ...]:
         """The key/value pairs of the step status."""
@@ -198,6 +204,8 @@ class PlantLoop:
                 f"outlet of step {k} has non-finite {', '.join(bad)} (no slug or no crystals at the "
                 f"outlet yet?); published as is")
             self._emit(out, Log("warn", self.step_event))
+        if self.checkpointer is not None:    # before y_k goes out: a restart publishes it again
+            self.checkpointer(self)
         self.k_published = k
         diagnostics = self.step_diagnostics()
         event, self.step_event = self.step_event, ""
@@ -281,9 +289,26 @@ class PlantLoop:
             clock_period = cfg.realtime_clock_period_s if cfg.realtime_clock_period_s > 0.0 else None
             self._emit(out, StartTimers(realtime_period_s=self.runner.sample_time_s / cfg.real_time_factor,
                                         clock_period_s=clock_period))
-        if self.lockstep:
+        if self.resumed_step is not None:
+            self._resumed(out, waited)
+        elif self.lockstep:
             self._emit(out, Log("info", f"step 0 at t={self.runner.t_s:.1f} s after {waited:.1f} s of start-up"))
         return out
+
+    def _resumed(self, out: list, waited: float) -> None:
+        """A restarted plant published the step of its checkpoint again: say so, then apply the
+        answer to it that came in the start-up (the controller's latched setpoint), if any."""
+        k = self.resumed_step
+        self._emit(out, Log("info", (
+            f"resumed from the checkpoint at step {k} (t={self.runner.t_s:.1f} s) after {waited:.1f} s of "
+            f"start-up; {self._resume_skipped} older setpoints from the writers' history skipped")))
+        max_steps = self.config.max_steps
+        if max_steps and self.runner.step >= max_steps:
+            self._finish(out)
+            return
+        answer, self._resume_answer = self._resume_answer, None
+        if answer is not None:
+            out += self.on_setpoint(answer)
 
     def on_setpoint(self, sp: Setpoint) -> List:
         """A setpoint arrived: refuse it with a reason, or accept it (lockstep: advance now;
@@ -293,6 +318,13 @@ class PlantLoop:
         if bad is not None:
             return self._refuse(out, sp, *bad)
         if self.phase != "running":
+            if self.phase == "startup" and self.resumed_step is not None:
+                # a restarted plant: the setpoint writers' history; the answer to its step is kept
+                if int(sp.step) == self.resumed_step:
+                    self._resume_answer = sp
+                else:
+                    self._resume_skipped += 1
+                return out
             if self.phase == "startup":
                 # nothing is published yet, so nothing can be answered
                 self._refuse(out, sp, "not_started", "plant not started yet (no sample published)")

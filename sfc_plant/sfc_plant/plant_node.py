@@ -37,6 +37,7 @@ The plant does not use sim time itself (it publishes /clock); its timers run on 
 from __future__ import annotations
 
 import array
+import os
 import sys
 import time
 
@@ -58,11 +59,13 @@ try:
     from sfc_contract.topics import MODE_REQUEST
     from sfc_interfaces.msg import FeedCondition, FlowSetpoint, ModeRequest, OutletMeasurement, ParticleSizeDistribution
     from sfc_plant import lockstep as ls
-    from sfc_plant.config import PlantNodeConfig, build_runner, build_verifier
+    from sfc_plant.checkpoint import PlantCheckpointer, restore_loop
+    from sfc_plant.config import PlantNodeConfig, build_runner, build_verifier, resume_runner
     from sfc_ros import setpoint_wire as wire
     from sfc_ros import topics
     from sfc_ros.input_auth import NodeAuth, endpoints
     from sfc_ros.internals import take_one
+    from sfc_ros.launcher import RESTART_ENV
     from sfc_ros.params import declare_config
     from sfc_ros.run import run_node
     from sfc_ros.time import to_time_msg
@@ -102,10 +105,18 @@ class PlantNode(Node):
                                    "and runs on wall/steady time")
             self.set_parameters([Parameter("use_sim_time", Parameter.Type.BOOL, False)])
         self.config = declare_config(self, PlantNodeConfig, last=True)
-        runner = build_runner(self.config, self._log)
+        # restarted by its supervisor with a checkpoint: resume there (no new steady state)
+        resumed = resume_runner(self.config, self._log) if os.environ.get(RESTART_ENV) else None
+        runner = resumed[0] if resumed else build_runner(self.config, self._log)
         verifier = build_verifier(self.config, self._log)
         self.loop = ls.PlantLoop(self.config, runner, clock=time.monotonic, on_action=self._do,
                                  verifier=verifier)
+        self.checkpointer = None
+        if resumed:
+            restore_loop(self.loop, resumed[1])
+        if self.config.checkpoint_file:
+            self.checkpointer = PlantCheckpointer(self.config.checkpoint_file, resume=bool(resumed))
+            self.loop.checkpointer = self.checkpointer
         if verifier is None:
             self.get_logger().warn(
                 "command authority OFF (authority_key_file is ''): any node on this domain that publishes a "

@@ -546,8 +546,12 @@ class Simulator:
         return self.outlet(), False
 
     # ------------------------------------------------------------------ state
-    def get_state(self) -> dict:
-        """Full state as a dict of plain values and arrays (includes both generators' states)."""
+    def get_state(self, copy: bool = True) -> dict:
+        """Full state as a dict of plain values and arrays (includes both generators' states).
+        ``copy=False``: the arrays are views of the simulator's own (the particles excepted, which
+        are gathered from their slugs), valid until it advances: for a writer that copies them at
+        once (:mod:`sfc_plant.checkpoint`)."""
+        cp = np.copy if copy else np.asarray
         lo, hi = self.s_lo, self.s_hi
         starts = self._s_pstart[lo:hi]
         ends = self._s_pend[lo:hi]
@@ -562,16 +566,16 @@ class Simulator:
             "params": self.params.to_dict(), "seed": self.seed,
             "time_s": self.time_s, "step_count": self.step_count,
             "rng": self.rng.bit_generator.state, "rng_meas": self.rng_meas.bit_generator.state,
-            "slugs": {f: getattr(self, "_s_" + f)[lo:hi].copy() for f in _SLUG_F},
-            "slug_counts": counts.copy(), "particles": parts.copy(),
-            "tm_t": self.tm.t.copy(),
+            "slugs": {f: cp(getattr(self, "_s_" + f)[lo:hi]) for f in _SLUG_F},
+            "slug_counts": cp(counts), "particles": cp(parts),
+            "tm_t": cp(self.tm.t),
             "tm_ledger": (self.tm.e_slugs_in_j, self.tm.e_adv_in_j, self.tm.e_adv_out_j, self.tm.e_env_loss_j),
             "pm_ledger": (self.pm_h_in_j, self.pm_h_out_j, self.pm_heat_gain_j),
             "n_agg_events": self.n_agg_events,
-            "out": (self._out_set, self._out_t_pm, self._out_c, self._out_l.copy(), self._out_ratio,
+            "out": (self._out_set, self._out_t_pm, self._out_c, cp(self._out_l), self._out_ratio,
                     self._out_version),
             "meas": (self._meas_version, None if self._meas_cache is None else
-                     tuple(x.copy() if isinstance(x, np.ndarray) else x for x in self._meas_cache)),
+                     tuple(cp(x) if isinstance(x, np.ndarray) else x for x in self._meas_cache)),
             "last_inputs": None if self.last_inputs is None else self.last_inputs.to_dict(),
         }
         return st
@@ -626,7 +630,16 @@ class Simulator:
         array as an array, everything else (format, version, parameters, generator states, scalars)
         as one JSON document in the entry ``meta``. Nothing in it is executable: :meth:`load_state`
         reads it with ``allow_pickle=False``."""
-        st = self.get_state()
+        meta, arrays = self.state_document(self.get_state())
+        arrays["meta"] = np.array(json.dumps(meta, allow_nan=False, sort_keys=True))
+        with open(path, "wb") as fh:     # a file object: np.savez adds no '.npz' to the name
+            np.savez(fh, **arrays)
+
+    @staticmethod
+    def state_document(st: dict) -> tuple:
+        """A :meth:`get_state` dict as (meta, arrays): a JSON-able dict of everything that is not an
+        array, and the arrays by name (the layout of :meth:`save_state`'s archive and of the plant's
+        checkpoints). :meth:`state_from_document` is its inverse."""
         out_set, out_t_pm, out_c, out_l, out_ratio, out_version = st["out"]
         meas_version, mc = st["meas"]
         meta = {
@@ -653,9 +666,7 @@ class Simulator:
         if mc is not None:
             arrays["meas_quantiles_m"] = np.array(mc[:3], dtype=float)
             arrays["meas_counts"] = np.asarray(mc[4], dtype=float)
-        arrays["meta"] = np.array(json.dumps(meta, allow_nan=False, sort_keys=True))
-        with open(path, "wb") as fh:     # a file object: np.savez adds no '.npz' to the name
-            np.savez(fh, **arrays)
+        return meta, arrays
 
     @staticmethod
     def read_state_file(path) -> dict:
@@ -676,6 +687,13 @@ class Simulator:
             meta = json.loads(str(arrays.pop("meta")[()]))
         except (KeyError, ValueError, OSError) as exc:
             raise ValueError(f"{path}: not a readable sfc simulator state file ({exc})") from None
+        return Simulator.state_from_document(meta, arrays, path)
+
+    @staticmethod
+    def state_from_document(meta, arrays: dict, source) -> dict:
+        """The :meth:`get_state` dict of a :meth:`state_document` (meta, arrays); ValueError with one
+        line naming ``source`` for a document that is not one."""
+        path = source
         if not isinstance(meta, dict) or meta.get("format") != STATE_FORMAT:
             raise ValueError(f"{path}: not an sfc simulator state file (format "
                              f"{meta.get('format') if isinstance(meta, dict) else None!r})")

@@ -1,0 +1,294 @@
+"""The plant's checkpoint: its whole state at each step, written in place so that a restarted plant
+resumes where the killed one was. No ROS import.
+
+What is saved, just before the outlet y_k of step k is published (so that a plant that dies after
+the checkpoint publishes y_k again, identical, and one that dies before it resumes at k-1, which
+nothing has seen the end of): the simulator (slug train, particles, tempering medium, both random
+generators, the outlet cache), the runner (step, applied setpoint, the measured outputs and the
+noise generator) and the loop's counters and command-authority state (misses, held steps, the
+last accepted step, the last sequence number accepted from each signer, so that no old setpoint
+can be replayed to the new plant).
+
+The file (:class:`CheckpointFile`) is a header and two slots, memory-mapped. A write goes to the
+slot that does not hold the newest checkpoint: it marks the slot empty, copies the payload in and
+then writes the slot's sequence number. Stores to a shared mapping reach the page cache in program
+order, so a process killed at any point leaves either the new checkpoint or the previous one whole;
+the reader takes the slot with the highest sequence number. A write costs one copy of the state
+(about 0.5 MB at the shipped parameters), no system call: a few per cent of a plant step
+(``sfc bench restarts``: ``checkpoint_ms_per_step``). It survives the death of the plant's process,
+which is what it is for; it is not synced to the disk at each step, so it does not survive the
+machine's (a restart of the host starts a new run).
+
+A payload larger than the slots (more particles than ever before) grows the file: a new one with
+slots twice the size is written beside it and renamed over it, atomically too.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import mmap
+import os
+import struct
+from typing import Dict, Mapping, Optional, Tuple
+
+import numpy as np
+
+MAGIC = b"SFCCKPT1"
+#: header: magic, slot size [bytes]
+_HEADER = struct.Struct("<8sQ")
+HEADER_BYTES = 4096
+#: slot head: sequence number (0 = empty or being written), payload length [bytes]
+_SLOT = struct.Struct("<QQ")
+SLOT_HEAD_BYTES = 64
+_META_LEN = struct.Struct("<Q")
+MIN_SLOT_BYTES = 1 << 20
+#: checkpoint format of the plant (bumped when its meta changes)
+PLANT_CHECKPOINT_VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file that cannot be read (one line naming the file)."""
+
+
+def _align(n: int) -> int:
+    return (n + 7) & ~7
+
+
+def _layout(meta: dict, arrays: Mapping[str, np.ndarray]) -> Tuple[bytes, Dict[str, list], int]:
+    """(meta bytes, the array table name -> [dtype, shape, offset], payload length)."""
+    table, off = {}, 0
+    for name, a in arrays.items():
+        table[name] = [a.dtype.str, list(a.shape), off]
+        off = _align(off + a.nbytes)
+    doc = json.dumps({"meta": meta, "arrays": table}, allow_nan=False, separators=(",", ":")).encode()
+    head = _align(_META_LEN.size + len(doc))
+    for entry in table.values():
+        entry[2] += head
+    doc = json.dumps({"meta": meta, "arrays": table}, allow_nan=False, separators=(",", ":")).encode()
+    # the offsets' digits can lengthen the document: lay out again until it fits
+    while _align(_META_LEN.size + len(doc)) > head:
+        shift = _align(_META_LEN.size + len(doc)) - head
+        head += shift
+        for entry in table.values():
+            entry[2] += shift
+        doc = json.dumps({"meta": meta, "arrays": table}, allow_nan=False, separators=(",", ":")).encode()
+    return doc, table, head + off
+
+
+class CheckpointFile:
+    """A checkpoint file of two slots (see the module docstring). ``write(meta, arrays)`` saves
+    one; :func:`read_checkpoint` reads the newest."""
+
+    def __init__(self, path: str, slot_bytes: int = MIN_SLOT_BYTES, fresh: bool = True):
+        """``fresh``: a new, empty file (over any old one); else continue the one at ``path``
+        (a resumed plant: its checkpoint stays until the next is whole)."""
+        self.path = str(path)
+        self._mm: Optional[mmap.mmap] = None
+        self._buf: Optional[np.ndarray] = None
+        self.sequence = 0
+        self.slot_bytes = 0
+        if fresh:
+            self._create(max(int(slot_bytes), MIN_SLOT_BYTES))
+        else:
+            self._open()
+
+    def _open(self) -> None:
+        fd = os.open(self.path, os.O_RDWR)
+        try:
+            size = os.fstat(fd).st_size
+            if size < HEADER_BYTES:
+                raise CheckpointError(f"checkpoint {self.path}: {size} bytes, shorter than its header")
+            mm = mmap.mmap(fd, size)
+        finally:
+            os.close(fd)
+        magic, slot_bytes = _HEADER.unpack_from(mm, 0)
+        if magic != MAGIC or size != HEADER_BYTES + 2 * (SLOT_HEAD_BYTES + slot_bytes):
+            mm.close()
+            raise CheckpointError(f"checkpoint {self.path}: not an sfc plant checkpoint")
+        self._mm, self._buf, self.slot_bytes = mm, np.frombuffer(mm, dtype=np.uint8), slot_bytes
+        self.sequence = max(_SLOT.unpack_from(mm, self._slot_offset(i))[0] for i in (0, 1))
+
+    def _create(self, slot_bytes: int, payload: Optional[tuple] = None) -> None:
+        """A new file of this slot size, holding ``payload`` (doc, table, length, arrays) in slot 0
+        when given, renamed over ``path`` (atomic), and mapped."""
+        tmp = f"{self.path}.new"
+        size = HEADER_BYTES + 2 * (SLOT_HEAD_BYTES + slot_bytes)
+        with open(tmp, "wb") as fh:
+            fh.truncate(size)
+        fd = os.open(tmp, os.O_RDWR)
+        try:
+            mm = mmap.mmap(fd, size)
+        finally:
+            os.close(fd)
+        _HEADER.pack_into(mm, 0, MAGIC, slot_bytes)
+        old, self._mm, self._buf, self.slot_bytes = self._mm, mm, np.frombuffer(mm, dtype=np.uint8), slot_bytes
+        if payload is not None:
+            self._fill(0, *payload)
+        os.replace(tmp, self.path)
+        if old is not None:
+            old.close()
+
+    def _slot_offset(self, i: int) -> int:
+        return HEADER_BYTES + i * (SLOT_HEAD_BYTES + self.slot_bytes)
+
+    def _fill(self, slot: int, doc: bytes, table: dict, length: int, arrays: Mapping[str, np.ndarray]) -> None:
+        base = self._slot_offset(slot)
+        mm, buf = self._mm, self._buf
+        _SLOT.pack_into(mm, base, 0, 0)                 # empty while it is written
+        data = base + SLOT_HEAD_BYTES
+        _META_LEN.pack_into(mm, data, len(doc))
+        buf[data + _META_LEN.size:data + _META_LEN.size + len(doc)] = np.frombuffer(doc, dtype=np.uint8)
+        for name, a in arrays.items():
+            off = data + table[name][2]
+            buf[off:off + a.nbytes] = np.ascontiguousarray(a).reshape(-1).view(np.uint8)
+        self.sequence += 1
+        _SLOT.pack_into(mm, base + 8, 0, length)
+        _SLOT.pack_into(mm, base, self.sequence, length)  # the last store: the slot is whole
+
+    def write(self, meta: dict, arrays: Mapping[str, np.ndarray]) -> None:
+        arrays = {k: np.asarray(v) for k, v in arrays.items()}
+        doc, table, length = _layout(meta, arrays)
+        if length > self.slot_bytes:
+            self._create(max(2 * self.slot_bytes, 2 * length), (doc, table, length, arrays))
+            return
+        # the slot that does not hold the newest checkpoint (slot 0 first)
+        seqs = [_SLOT.unpack_from(self._mm, self._slot_offset(i))[0] for i in (0, 1)]
+        slot = 1 if seqs[0] > seqs[1] else 0
+        self._fill(slot, doc, table, length, arrays)
+
+    def close(self) -> None:
+        if self._mm is not None:
+            self._buf = None
+            self._mm.close()
+            self._mm = None
+
+
+def read_checkpoint(path: str) -> Tuple[dict, Dict[str, np.ndarray]]:
+    """(meta, arrays) of the newest whole checkpoint in ``path`` (arrays copied out);
+    FileNotFoundError when there is no file, CheckpointError when it holds none."""
+    with open(path, "rb") as fh:
+        data = fh.read()
+    if len(data) < HEADER_BYTES:
+        raise CheckpointError(f"checkpoint {path}: {len(data)} bytes, shorter than its header")
+    magic, slot_bytes = _HEADER.unpack_from(data, 0)
+    if magic != MAGIC:
+        raise CheckpointError(f"checkpoint {path}: not an sfc plant checkpoint (magic {magic!r})")
+    slots = []
+    for i in (0, 1):
+        base = HEADER_BYTES + i * (SLOT_HEAD_BYTES + slot_bytes)
+        if base + SLOT_HEAD_BYTES > len(data):
+            continue
+        seq, length = _SLOT.unpack_from(data, base)
+        if seq and length <= slot_bytes and base + SLOT_HEAD_BYTES + length <= len(data):
+            slots.append((seq, base + SLOT_HEAD_BYTES, length))
+    for seq, start, length in sorted(slots, reverse=True):
+        try:
+            (n,) = _META_LEN.unpack_from(data, start)
+            doc = json.loads(data[start + _META_LEN.size:start + _META_LEN.size + n])
+            arrays = {}
+            for name, (dtype, shape, off) in doc["arrays"].items():
+                a = np.frombuffer(data, dtype=np.dtype(dtype), count=int(np.prod(shape, dtype=np.int64)),
+                                  offset=start + int(off))
+                arrays[name] = a.reshape(shape).copy()
+            return doc["meta"], arrays
+        except (ValueError, KeyError, TypeError, struct.error):
+            continue
+    raise CheckpointError(f"checkpoint {path}: no whole checkpoint in it")
+
+
+# --------------------------------------------------------------------------------- the plant
+def plant_state(loop) -> Tuple[dict, Dict[str, np.ndarray]]:
+    """(meta, arrays) of a :class:`sfc_plant.lockstep.PlantLoop` at its current step: the
+    simulator's state document and what the runner and the loop add (see the module docstring)."""
+    from sfc_plant.sim import Simulator
+
+    r = loop.runner
+    sim_meta, arrays = Simulator.state_document(r.sim.get_state(copy=False))
+    a = loop.authority
+    meta = {
+        "format": "sfc-plant-checkpoint", "version": PLANT_CHECKPOINT_VERSION,
+        "sim": sim_meta,
+        "runner": {"step": int(r.step), "t0": float(r.t0), "sample_time_s": r.sample_time_s,
+                   "applied": _flows_dict(r.applied), "noise_rng": r._noise_rng.bit_generator.state},
+        "loop": {"misses": loop.misses, "held_steps": loop.held_steps,
+                 "last_accepted_step": loop.last_accepted_step, "last_clock_s": loop.last_clock_s,
+                 "last_hold_reason": loop.last_hold_reason,
+                 "last_feed": None if loop.last_feed is None else list(dataclasses.astuple(loop.last_feed))},
+        "authority": {"command_mode": a.command_mode, "accepted": a.accepted, "refused": a.refused,
+                      "refusals": dict(a.refusals),
+                      "last_sequence": {} if a.verifier is None else dict(a.verifier.last_sequence)},
+    }
+    arrays["runner_y"] = np.asarray(r.y, dtype=float)
+    return meta, arrays
+
+
+def _flows_dict(f) -> dict:
+    return {"q_pm_m3s": f.q_pm_m3s, "q_air_m3s": f.q_air_m3s, "q_tm_m3s": f.q_tm_m3s, "source": f.source,
+            "step": f.step, "controller_id": f.controller_id, "sequence": f.sequence}
+
+
+class PlantCheckpointer:
+    """The loop's ``checkpointer``: saves the plant's state to one :class:`CheckpointFile`."""
+
+    def __init__(self, path: str, resume: bool = False):
+        self.file = CheckpointFile(path, fresh=not resume)
+        self.path = self.file.path
+
+    def __call__(self, loop) -> None:
+        meta, arrays = plant_state(loop)
+        self.file.write(meta, arrays)
+
+    def close(self) -> None:
+        self.file.close()
+
+
+def read_plant_checkpoint(path: str) -> Tuple[dict, Dict[str, np.ndarray]]:
+    """(meta, arrays) of the newest plant checkpoint in ``path``; CheckpointError naming the file
+    when it holds none or another kind of state."""
+    meta, arrays = read_checkpoint(path)
+    if not isinstance(meta, dict) or meta.get("format") != "sfc-plant-checkpoint":
+        raise CheckpointError(f"checkpoint {path}: not a plant checkpoint")
+    if meta.get("version") != PLANT_CHECKPOINT_VERSION:
+        raise CheckpointError(f"checkpoint {path}: version {meta.get('version')!r}, this sfc reads "
+                              f"{PLANT_CHECKPOINT_VERSION}")
+    return meta, arrays
+
+
+def restore_runner(meta: dict, arrays: Mapping[str, np.ndarray], feed, schedule, noise_std, source: str):
+    """The :class:`sfc_plant.plant_core.PlantRunner` of a checkpoint, with the node's feed,
+    schedule and measurement noise (its configuration: :func:`sfc_plant.config.resume_runner`)."""
+    from sfc_plant.plant_core import Flows, PlantRunner
+    from sfc_plant.sim import PlantParams, Simulator
+
+    st = Simulator.state_from_document(meta["sim"], arrays, source)
+    sim = Simulator(PlantParams.from_dict(st["params"], source=str(source)), seed=st["seed"])
+    sim.set_state(st)
+    rm = meta["runner"]
+    applied = Flows(**rm["applied"])
+    runner = PlantRunner(sim, applied, feed, schedule, rm["sample_time_s"], noise_std, seed=0)
+    runner._noise_rng.bit_generator.state = rm["noise_rng"]
+    runner.t0 = float(rm["t0"])
+    runner.step = int(rm["step"])
+    runner.y = np.array(arrays["runner_y"], dtype=float)
+    return runner
+
+
+def restore_loop(loop, meta: dict) -> None:
+    """Put a checkpoint's counters and command-authority state into a new loop (whose runner is
+    the checkpoint's)."""
+    from sfc_plant.plant_core import Feed
+
+    lm, am = meta["loop"], meta["authority"]
+    loop.misses = int(lm["misses"])
+    loop.held_steps = int(lm["held_steps"])
+    loop.last_accepted_step = int(lm["last_accepted_step"])
+    loop.last_clock_s = float(lm["last_clock_s"])
+    loop.last_hold_reason = str(lm["last_hold_reason"])
+    loop.last_feed = None if lm["last_feed"] is None else Feed(*lm["last_feed"])
+    a = loop.authority
+    a.command_mode = am["command_mode"]
+    a.accepted, a.refused = int(am["accepted"]), int(am["refused"])
+    a.refusals.update({str(k): int(v) for k, v in am["refusals"].items()})
+    if a.verifier is not None:
+        a.verifier.last_sequence.update({str(k): int(v) for k, v in am["last_sequence"].items()})
+    loop.resumed_step = loop.runner.step
