@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import mmap
 import os
 import struct
@@ -40,7 +41,8 @@ HEADER_BYTES = 4096
 #: slot head: sequence number (0 = empty or being written), payload length [bytes]
 _SLOT = struct.Struct("<QQ")
 SLOT_HEAD_BYTES = 64
-_META_LEN = struct.Struct("<Q")
+#: payload head: lengths of the meta JSON and of the array table JSON [bytes]
+_PAYLOAD_HEAD = struct.Struct("<QQ")
 MIN_SLOT_BYTES = 1 << 20
 #: checkpoint format of the plant (bumped when its meta changes)
 PLANT_CHECKPOINT_VERSION = 1
@@ -54,25 +56,35 @@ def _align(n: int) -> int:
     return (n + 7) & ~7
 
 
-def _layout(meta: dict, arrays: Mapping[str, np.ndarray]) -> Tuple[bytes, Dict[str, list], int]:
-    """(meta bytes, the array table name -> [dtype, shape, offset], payload length)."""
+class Gather:
+    """An array that is the concatenation of segments (float64 views): written into the file's
+    mapping without a gathered copy first."""
+
+    dtype = np.dtype(np.float64)
+
+    def __init__(self, segments):
+        self.segments = [np.asarray(x, dtype=np.float64) for x in segments]
+        n = sum(x.size for x in self.segments)
+        self.shape = (n,)
+        self.nbytes = n * 8
+
+    def write_into(self, dest: np.ndarray) -> None:
+        if self.segments:
+            np.concatenate(self.segments, out=dest.view(np.float64))
+
+
+def _layout(meta, arrays: Mapping[str, np.ndarray]) -> Tuple[bytes, bytes, int, int]:
+    """(meta JSON, array table JSON, offset of the arrays in the payload, payload length). ``meta``:
+    a JSON-able dict, or its JSON already encoded (bytes). The table holds name -> [dtype, shape,
+    offset from the arrays' start]."""
     table, off = {}, 0
     for name, a in arrays.items():
         table[name] = [a.dtype.str, list(a.shape), off]
         off = _align(off + a.nbytes)
-    doc = json.dumps({"meta": meta, "arrays": table}, allow_nan=False, separators=(",", ":")).encode()
-    head = _align(_META_LEN.size + len(doc))
-    for entry in table.values():
-        entry[2] += head
-    doc = json.dumps({"meta": meta, "arrays": table}, allow_nan=False, separators=(",", ":")).encode()
-    # the offsets' digits can lengthen the document: lay out again until it fits
-    while _align(_META_LEN.size + len(doc)) > head:
-        shift = _align(_META_LEN.size + len(doc)) - head
-        head += shift
-        for entry in table.values():
-            entry[2] += shift
-        doc = json.dumps({"meta": meta, "arrays": table}, allow_nan=False, separators=(",", ":")).encode()
-    return doc, table, head + off
+    doc = meta if isinstance(meta, bytes) else json.dumps(meta, allow_nan=False, separators=(",", ":")).encode()
+    tab = json.dumps(table, separators=(",", ":")).encode()
+    start = _align(_PAYLOAD_HEAD.size + len(doc) + len(tab))
+    return doc, tab, start, start + off
 
 
 class CheckpointFile:
@@ -131,30 +143,36 @@ class CheckpointFile:
     def _slot_offset(self, i: int) -> int:
         return HEADER_BYTES + i * (SLOT_HEAD_BYTES + self.slot_bytes)
 
-    def _fill(self, slot: int, doc: bytes, table: dict, length: int, arrays: Mapping[str, np.ndarray]) -> None:
+    def _fill(self, slot: int, doc: bytes, tab: bytes, start: int, length: int,
+              arrays: Mapping[str, np.ndarray]) -> None:
         base = self._slot_offset(slot)
         mm, buf = self._mm, self._buf
         _SLOT.pack_into(mm, base, 0, 0)                 # empty while it is written
         data = base + SLOT_HEAD_BYTES
-        _META_LEN.pack_into(mm, data, len(doc))
-        buf[data + _META_LEN.size:data + _META_LEN.size + len(doc)] = np.frombuffer(doc, dtype=np.uint8)
-        for name, a in arrays.items():
-            off = data + table[name][2]
-            buf[off:off + a.nbytes] = np.ascontiguousarray(a).reshape(-1).view(np.uint8)
+        _PAYLOAD_HEAD.pack_into(mm, data, len(doc), len(tab))
+        at = data + _PAYLOAD_HEAD.size
+        mm[at:at + len(doc)] = doc
+        mm[at + len(doc):at + len(doc) + len(tab)] = tab
+        off = data + start
+        for a in arrays.values():
+            if isinstance(a, Gather):
+                a.write_into(buf[off:off + a.nbytes])
+            else:
+                buf[off:off + a.nbytes] = a.reshape(-1).view(np.uint8)
+            off += _align(a.nbytes)
         self.sequence += 1
-        _SLOT.pack_into(mm, base + 8, 0, length)
         _SLOT.pack_into(mm, base, self.sequence, length)  # the last store: the slot is whole
 
-    def write(self, meta: dict, arrays: Mapping[str, np.ndarray]) -> None:
-        arrays = {k: np.asarray(v) for k, v in arrays.items()}
-        doc, table, length = _layout(meta, arrays)
-        if length > self.slot_bytes:
-            self._create(max(2 * self.slot_bytes, 2 * length), (doc, table, length, arrays))
+    def write(self, meta, arrays: Mapping[str, np.ndarray]) -> None:
+        """Save one checkpoint: ``meta`` a JSON-able dict (or its JSON, bytes), ``arrays`` by name."""
+        arrays = {k: v if isinstance(v, Gather) else np.ascontiguousarray(v) for k, v in arrays.items()}
+        layout = _layout(meta, arrays)
+        if layout[-1] > self.slot_bytes:
+            self._create(max(2 * self.slot_bytes, 2 * layout[-1]), (*layout, arrays))
             return
         # the slot that does not hold the newest checkpoint (slot 0 first)
         seqs = [_SLOT.unpack_from(self._mm, self._slot_offset(i))[0] for i in (0, 1)]
-        slot = 1 if seqs[0] > seqs[1] else 0
-        self._fill(slot, doc, table, length, arrays)
+        self._fill(1 if seqs[0] > seqs[1] else 0, *layout, arrays)
 
     def close(self) -> None:
         if self._mm is not None:
@@ -183,14 +201,17 @@ def read_checkpoint(path: str) -> Tuple[dict, Dict[str, np.ndarray]]:
             slots.append((seq, base + SLOT_HEAD_BYTES, length))
     for seq, start, length in sorted(slots, reverse=True):
         try:
-            (n,) = _META_LEN.unpack_from(data, start)
-            doc = json.loads(data[start + _META_LEN.size:start + _META_LEN.size + n])
+            n_doc, n_tab = _PAYLOAD_HEAD.unpack_from(data, start)
+            at = start + _PAYLOAD_HEAD.size
+            meta = json.loads(data[at:at + n_doc])
+            table = json.loads(data[at + n_doc:at + n_doc + n_tab])
+            first = start + _align(_PAYLOAD_HEAD.size + n_doc + n_tab)
             arrays = {}
-            for name, (dtype, shape, off) in doc["arrays"].items():
+            for name, (dtype, shape, off) in table.items():
                 a = np.frombuffer(data, dtype=np.dtype(dtype), count=int(np.prod(shape, dtype=np.int64)),
-                                  offset=start + int(off))
+                                  offset=first + int(off))
                 arrays[name] = a.reshape(shape).copy()
-            return doc["meta"], arrays
+            return meta, arrays
         except (ValueError, KeyError, TypeError, struct.error):
             continue
     raise CheckpointError(f"checkpoint {path}: no whole checkpoint in it")
@@ -203,7 +224,9 @@ def plant_state(loop) -> Tuple[dict, Dict[str, np.ndarray]]:
     from sfc_plant.sim import Simulator
 
     r = loop.runner
-    sim_meta, arrays = Simulator.state_document(r.sim.get_state(copy=False))
+    st = r.sim.get_state(copy=False)
+    sim_meta, arrays = Simulator.state_document(st)
+    arrays["particles"] = Gather(st["particle_segments"])
     a = loop.authority
     meta = {
         "format": "sfc-plant-checkpoint", "version": PLANT_CHECKPOINT_VERSION,
@@ -211,7 +234,7 @@ def plant_state(loop) -> Tuple[dict, Dict[str, np.ndarray]]:
         "runner": {"step": int(r.step), "t0": float(r.t0), "sample_time_s": r.sample_time_s,
                    "applied": _flows_dict(r.applied), "noise_rng": r._noise_rng.bit_generator.state},
         "loop": {"misses": loop.misses, "held_steps": loop.held_steps,
-                 "last_accepted_step": loop.last_accepted_step, "last_clock_s": loop.last_clock_s,
+                 "last_accepted_step": loop.last_accepted_step, "last_clock_s": loop.last_clock_s if math.isfinite(loop.last_clock_s) else None,
                  "last_hold_reason": loop.last_hold_reason,
                  "last_feed": None if loop.last_feed is None else list(dataclasses.astuple(loop.last_feed))},
         "authority": {"command_mode": a.command_mode, "accepted": a.accepted, "refused": a.refused,
@@ -228,15 +251,23 @@ def _flows_dict(f) -> dict:
 
 
 class PlantCheckpointer:
-    """The loop's ``checkpointer``: saves the plant's state to one :class:`CheckpointFile`."""
+    """The loop's ``checkpointer``: saves the plant's state to one :class:`CheckpointFile`. The
+    model parameters, the same at every step, are encoded once."""
 
     def __init__(self, path: str, resume: bool = False):
         self.file = CheckpointFile(path, fresh=not resume)
         self.path = self.file.path
+        self._params = None
+        self._params_json = b""
 
     def __call__(self, loop) -> None:
         meta, arrays = plant_state(loop)
-        self.file.write(meta, arrays)
+        params = meta["sim"].pop("params")
+        if params != self._params:
+            self._params = params
+            self._params_json = json.dumps(params, allow_nan=False, separators=(",", ":")).encode()
+        rest = json.dumps(meta, allow_nan=False, separators=(",", ":")).encode()
+        self.file.write(b'{"sim_params":' + self._params_json + b"," + rest[1:], arrays)
 
     def close(self) -> None:
         self.file.close()
@@ -251,6 +282,10 @@ def read_plant_checkpoint(path: str) -> Tuple[dict, Dict[str, np.ndarray]]:
     if meta.get("version") != PLANT_CHECKPOINT_VERSION:
         raise CheckpointError(f"checkpoint {path}: version {meta.get('version')!r}, this sfc reads "
                               f"{PLANT_CHECKPOINT_VERSION}")
+    try:
+        meta["sim"]["params"] = meta.pop("sim_params")
+    except (KeyError, TypeError):
+        raise CheckpointError(f"checkpoint {path}: incomplete plant checkpoint (no model parameters)") from None
     return meta, arrays
 
 
@@ -282,7 +317,7 @@ def restore_loop(loop, meta: dict) -> None:
     loop.misses = int(lm["misses"])
     loop.held_steps = int(lm["held_steps"])
     loop.last_accepted_step = int(lm["last_accepted_step"])
-    loop.last_clock_s = float(lm["last_clock_s"])
+    loop.last_clock_s = -math.inf if lm["last_clock_s"] is None else float(lm["last_clock_s"])
     loop.last_hold_reason = str(lm["last_hold_reason"])
     loop.last_feed = None if lm["last_feed"] is None else Feed(*lm["last_feed"])
     a = loop.authority

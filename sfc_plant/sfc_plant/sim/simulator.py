@@ -548,17 +548,19 @@ class Simulator:
     # ------------------------------------------------------------------ state
     def get_state(self, copy: bool = True) -> dict:
         """Full state as a dict of plain values and arrays (includes both generators' states).
-        ``copy=False``: the arrays are views of the simulator's own (the particles excepted, which
-        are gathered from their slugs), valid until it advances: for a writer that copies them at
-        once (:mod:`sfc_plant.checkpoint`)."""
+        ``copy=False``: the arrays are views of the simulator's own, valid until it advances, and
+        the particles are not gathered: ``particles`` is None and ``particle_segments`` the views of
+        each slug's, in order (for a writer that copies them at once: :mod:`sfc_plant.checkpoint`)."""
         cp = np.copy if copy else np.asarray
         lo, hi = self.s_lo, self.s_hi
         starts = self._s_pstart[lo:hi]
         ends = self._s_pend[lo:hi]
         counts = ends - starts
-        if hi > lo:
-            parts = np.concatenate([self._pl[s:e] for s, e in zip(starts.tolist(), ends.tolist())]) \
-                if counts.sum() else np.empty(0)
+        segments = [self._pl[s:e] for s, e in zip(starts.tolist(), ends.tolist())] if hi > lo else []
+        if not copy:        # the caller gathers them (sfc_plant.checkpoint writes them in place)
+            parts = None
+        elif segments and counts.sum():
+            parts = np.concatenate(segments)
         else:
             parts = np.empty(0)
         st = {
@@ -567,7 +569,7 @@ class Simulator:
             "time_s": self.time_s, "step_count": self.step_count,
             "rng": self.rng.bit_generator.state, "rng_meas": self.rng_meas.bit_generator.state,
             "slugs": {f: cp(getattr(self, "_s_" + f)[lo:hi]) for f in _SLUG_F},
-            "slug_counts": cp(counts), "particles": cp(parts),
+            "slug_counts": cp(counts), "particles": parts,
             "tm_t": cp(self.tm.t),
             "tm_ledger": (self.tm.e_slugs_in_j, self.tm.e_adv_in_j, self.tm.e_adv_out_j, self.tm.e_env_loss_j),
             "pm_ledger": (self.pm_h_in_j, self.pm_h_out_j, self.pm_heat_gain_j),
@@ -578,6 +580,8 @@ class Simulator:
                      tuple(cp(x) if isinstance(x, np.ndarray) else x for x in self._meas_cache)),
             "last_inputs": None if self.last_inputs is None else self.last_inputs.to_dict(),
         }
+        if not copy:
+            st["particle_segments"] = segments
         return st
 
     def set_state(self, st: dict) -> None:
@@ -658,11 +662,12 @@ class Simulator:
         arrays = {"slug_" + f: np.asarray(v, dtype=float) for f, v in st["slugs"].items()}
         arrays.update(
             slug_counts=np.asarray(st["slug_counts"], dtype=np.int64),
-            particles=np.asarray(st["particles"], dtype=float),
             tm_t=np.asarray(st["tm_t"], dtype=float),
             # may hold NaN (no outlet yet), so arrays rather than JSON numbers
             out_values=np.array([out_t_pm, out_c, out_ratio], dtype=float),
             out_l=np.asarray(out_l, dtype=float))
+        if st["particles"] is not None:     # else: the caller adds them (get_state(copy=False))
+            arrays["particles"] = np.asarray(st["particles"], dtype=float)
         if mc is not None:
             arrays["meas_quantiles_m"] = np.array(mc[:3], dtype=float)
             arrays["meas_counts"] = np.asarray(mc[4], dtype=float)
