@@ -90,3 +90,34 @@ def test_w_cryst_comes_from_the_feed_when_configured_or_not_finite():
     assert narx_state(w_cryst=0.01, w_cryst_source="feed", feed_w=0.002, **fields).w_cryst == 0.002
     assert narx_state(w_cryst=float("nan"), w_cryst_source="state", feed_w=0.002, **fields).w_cryst == 0.002
     assert narx_state(w_cryst=0.01, w_cryst_source="feed", feed_w=None, **fields).w_cryst == 0.01
+
+
+def test_a_restarted_estimator_primes_from_the_history_and_releases_the_newest_state_once():
+    """Priming (a restarted estimator): the plant writers' history comes in any order (here every
+    outlet first, then the applied setpoints, then the feeds); nothing is released before the end,
+    then the newest step's state, valid and equal to the one an uninterrupted gate released."""
+    n = 8
+    ref = StateGate(EstimatorConfig())
+    for k in range(n):
+        ref.on_feed(k * TS, 0.01)
+        if k:
+            ref.on_input(k - 1, *u_of(k - 1))
+        out = ref.on_outlet(k, k * TS, y_of(k), 100)
+    expected = out.states[-1].state
+
+    gate = StateGate(EstimatorConfig())
+    gate.priming = True
+    got = [gate.on_outlet(k, k * TS, y_of(k), 100) for k in range(n)]
+    got += [gate.on_input(k, *u_of(k)) for k in range(n - 1)]
+    got += [gate.on_feed(k * TS, 0.01) for k in range(n)]
+    assert all(o.states == [] and not o.wait for o in got) and gate.primed == n and gate.released == 0
+    out = gate.end_priming()
+    assert [r.state.step for r in out.states] == [n - 1] and gate.released == 1
+    st = out.states[0].state
+    assert st.valid and np.array_equal(st.y_history, expected.y_history)
+    assert np.array_equal(st.u_history, expected.u_history) and st.w_cryst == expected.w_cryst
+    assert gate.end_priming().states == []           # once
+    # and from then on as usual: the next outlet with its inputs is released at once
+    gate.on_input(n - 1, *u_of(n - 1))
+    gate.on_feed(n * TS, 0.01)
+    assert [r.state.step for r in gate.on_outlet(n, n * TS, y_of(n), 100).states] == [n]

@@ -6,6 +6,7 @@ from its checkpoint and the bag's outlets are those of the same run uninterrupte
 also under ``ros2 launch`` (launch_ros respawn)."""
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -99,14 +100,45 @@ def _run(tmp_path, domain, *args, steps=30, timeout=600):
     return p, out
 
 
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory, ros_available):
+    """The run the killed ones are compared with: the same command, no kill (same seed)."""
+    from sfc_ros.launcher import allocate_domain, release_domain
+
+    domain = allocate_domain()
+    try:
+        p, bag = _run(tmp_path_factory.mktemp("uninterrupted"), domain)
+    finally:
+        release_domain(domain)
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    return bag
+
+
+def _no_nan(values):
+    return tuple("nan" if math.isnan(v) else v for v in values)
+
+
+def _states(bag):
+    """Step -> the NARX state the estimator released for it (the signature aside)."""
+    from sfc_bags.reader import open_bag
+
+    out = {}
+    for _, m in open_bag(bag).decoded(["/sfc/estimator/narx_state"]):
+        row = (_no_nan(m.y_history), _no_nan(m.u_history), m.w_cryst, m.valid)
+        assert out.setdefault(m.step, row) == row, f"state of step {m.step} released twice, differently"
+    return out
+
+
 @pytest.mark.ros
 @pytest.mark.parametrize("role", ["mpc", "estimator"])
-def test_a_killed_mpc_or_estimator_comes_back_and_the_run_completes(tmp_path, ros_domain, role):
+def test_a_killed_mpc_or_estimator_comes_back_and_the_run_completes(tmp_path, ros_domain, role, uninterrupted):
     """SIGKILL at step 12 of 34: the run goes on to its end, exit 0 (a loaded machine included: the
     held steps of the restart are its cost, accepted), the restart is named on stdout and in the
     bag's metadata, the bag is complete, and the role's second process answered the steps after.
     The MPC's case runs as a user who kills it during ``make demo`` would see it: ``sfc sweep
-    --case-study 1`` goes on, prints Table 2 and names the restart under it."""
+    --case-study 1`` goes on, prints Table 2 and names the restart under it. The restarted
+    estimator primes from the plant's history: the states it releases, and so the whole run's
+    outlets, are those of the run without the kill."""
     from sfc_bags.reader import open_bag
 
     if role == "mpc":
@@ -135,6 +167,11 @@ def test_a_killed_mpc_or_estimator_comes_back_and_the_run_completes(tmp_path, ro
     node_name = {"mpc": "sfc_mpc_node", "estimator": "sfc_estimator"}[role]
     said = [m.msg for _, m in reader.decoded(["/rosout"]) if m.name == node_name and "restarted" in m.msg]
     assert said and said[0].startswith("restarted (incarnation 1) by its supervisor"), said
+    if role == "estimator":
+        primed = [m.msg for _, m in reader.decoded(["/rosout"]) if m.name == node_name and "primed" in m.msg]
+        assert len(primed) == 1 and int(primed[0].rsplit("newest step ", 1)[1]) >= 12, primed
+        assert _states(bag) == _states(uninterrupted)
+        assert _outlets(bag) == _outlets(uninterrupted)
 
 
 def _outlets(bag):
@@ -151,16 +188,14 @@ def _outlets(bag):
 
 
 @pytest.mark.ros
-def test_a_killed_plant_resumes_from_its_checkpoint_and_loses_no_plant_time(tmp_path, ros_domain):
-    """SIGKILL of the plant at step 8 of 20: ``sfc run`` restarts it, it resumes from its
+def test_a_killed_plant_resumes_from_its_checkpoint_and_loses_no_plant_time(tmp_path, ros_domain, uninterrupted):
+    """SIGKILL of the plant at step 12 of 34: ``sfc run`` restarts it, it resumes from its
     checkpoint (the step it had reached, not a new steady state), the run completes with the
     restart named, and every outlet in the bag equals the same run's without the kill (same seed):
     a restart costs wall time, not plant time."""
     from sfc_bags.reader import open_bag
 
-    (tmp_path / "killed").mkdir()
-    (tmp_path / "uninterrupted").mkdir()
-    p, bag = _run(tmp_path / "killed", ros_domain, "--kill", "plant:8", steps=20)
+    p, bag = _run(tmp_path, ros_domain, "--kill", "plant:12")
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     assert "restart: plant died (killed by SIGKILL)" in p.stdout, p.stdout[-3000:]
     reader = open_bag(bag)
@@ -168,11 +203,10 @@ def test_a_killed_plant_resumes_from_its_checkpoint_and_loses_no_plant_time(tmp_
     assert [r.split(" died")[0] for r in reader.run_end["restarts"]] == ["plant"]
     said = [m.msg for _, m in reader.decoded(["/rosout"]) if m.name == "sfc_plant" and "resumed" in m.msg]
     assert len(said) == 1 and said[0].startswith("resumed from the checkpoint at step "), said
-    p2, ref = _run(tmp_path / "uninterrupted", ros_domain, steps=20)
-    assert p2.returncode == 0, p2.stdout[-3000:] + p2.stderr[-3000:]
-    killed, uninterrupted = _outlets(bag), _outlets(ref)
-    assert sorted(killed) == list(range(len(uninterrupted))) and len(killed) > 20
-    assert killed == uninterrupted
+    killed, reference = _outlets(bag), _outlets(uninterrupted)
+    assert sorted(killed) == list(range(len(reference))) and len(killed) > 30
+    assert killed == reference
+    assert _states(bag) == _states(uninterrupted)
 
 
 @pytest.mark.parametrize("kill,problem", [

@@ -1,6 +1,6 @@
 """ROS 2 node: the NARX state of the crystallizer from the plant's topics (thin shell over narx.py).
 
-Subscribes  /sfc/plant/outlet            OutletMeasurement  (reliable, depth 10)
+Subscribes  /sfc/plant/outlet            OutletMeasurement  (reliable, transient local, keep all)
             /sfc/plant/applied_setpoint  FlowSetpoint       (reliable, transient local, depth 10):
                                          the flows the plant applied during [t_j, t_j+1), step j;
                                          parameter ``applied_input_topic`` ('/sfc/setpoint' uses
@@ -16,10 +16,16 @@ reason if something is missing).  A rejected measurement is published at once as
 Stale or duplicate measurements are ignored (reported on /diagnostics), they do not publish a state.
 Run it with use_sim_time:=true in the graph (the stamps it publishes are the measurement stamps).
 
+Restarted by its supervisor (SFC_RESTART_INCARNATION set), it first primes from the history the
+plant's writers keep (transient local: the outlets, the applied setpoints and the feed of the run
+so far), releasing nothing, until no sample has come for PRIMING_QUIET_S; then it releases the
+newest step's state, its NARX history full (sfc_estimator.gate). No LAG new steps to wait for.
+
 Parameters: :class:`sfc_estimator.narx.EstimatorConfig` (sfc_bringup/config/estimator.yaml).
 """
 from __future__ import annotations
 
+import os
 import sys
 
 from sfc_ros.startup import guard_imports, quiet_exit
@@ -37,6 +43,7 @@ try:
     from sfc_interfaces.msg import FeedCondition, FlowSetpoint, NarxState, OutletMeasurement
     from sfc_ros import topics
     from sfc_ros.input_auth import NodeAuth
+    from sfc_ros.launcher import RESTART_ENV
     from sfc_ros.params import declare_config
     from sfc_ros.readiness import WhenMatched
     from sfc_ros.run import run_node
@@ -47,6 +54,13 @@ except KeyboardInterrupt:  # pragma: no cover - timing dependent
 # the inputs keep every sample (KEEP_ALL): forged samples from another writer are refused after
 # verification and must not evict the plant's from the reader's history (docs/authority.md)
 QOS_OUTLET_SUB = topics.volatile_keep_all()
+# a restarted estimator's: transient local, so that it gets the plant's outlet history (the plant's
+# writer keeps it); a volatile writer does not match it, so a first start keeps the volatile reader
+QOS_OUTLET_PRIMING_SUB = topics.latched_keep_all()
+#: priming of a restarted estimator: poll period, quiet time that ends it, longest wait [s]
+PRIMING_POLL_S = 0.05
+PRIMING_QUIET_S = 0.3
+PRIMING_MAX_S = 5.0
 QOS_LATCHED_SUB = topics.latched_keep_all()
 QOS_STATE_PUB = topics.volatile(topics.PUBLISH_DEPTH)   # a stalled recorder can recover its backlog
 
@@ -87,9 +101,12 @@ class EstimatorNode(Node):
                              f"must be the plant's signed {TOPIC_APPLIED}")
         self.auth = NodeAuth(self, cfg.authority_keyring_file, la.ESTIMATOR_ID, trusted=inputs)
 
+        restarted = bool(os.environ.get(RESTART_ENV))
+
         def subscribe_inputs():
             # (the subscriptions verify: the callbacks see only what the plant signed)
-            self.auth.subscribe(OutletMeasurement, TOPIC_OUTLET, self._on_outlet, QOS_OUTLET_SUB, kind=la.OUTLET)
+            self.auth.subscribe(OutletMeasurement, TOPIC_OUTLET, self._on_outlet,
+                                QOS_OUTLET_PRIMING_SUB if restarted else QOS_OUTLET_SUB, kind=la.OUTLET)
             self.auth.subscribe(FlowSetpoint, self.p_input_topic, self._on_input, QOS_LATCHED_SUB,
                                 kind=la.APPLIED if la.APPLIED in inputs else None)
             self.auth.subscribe(FeedCondition, TOPIC_FEED, self._on_feed, QOS_LATCHED_SUB, kind=la.FEED)
@@ -100,6 +117,13 @@ class EstimatorNode(Node):
         self._timer = self.create_timer(max(cfg.input_wait_timeout_s, 1e-3), self._on_wait_timeout,
                                         clock=self._steady)
         self._timer.cancel()
+        # restarted by its supervisor: prime from the plant writers' history first (gate.py)
+        self._priming_timer = None
+        if restarted:
+            self.gate.priming = True
+            self._priming_started = self._steady.now().nanoseconds * 1e-9
+            self._last_arrival = None
+            self._priming_timer = self.create_timer(PRIMING_POLL_S, self._on_priming_tick, clock=self._steady)
         self.get_logger().info(f"estimator ready: lag {cfg.lag}, sample {cfg.sample_time_s:g} s, inputs "
                                f"from {self.p_input_topic}, psd smoothing "
                                f"{'off' if cfg.psd_smoothing_alpha == 0 else cfg.psd_smoothing_alpha}")
@@ -110,15 +134,36 @@ class EstimatorNode(Node):
 
     # ------------------------------------------------------------- callbacks
     def _on_feed(self, msg: FeedCondition):
+        self._arrived()
         self._handle(self.gate.on_feed(from_time_msg(msg.header.stamp), msg.w_cryst))
 
     def _on_input(self, msg: FlowSetpoint):
+        self._arrived()
         self._handle(self.gate.on_input(msg.step, msg.q_pm_m3s, msg.q_air_m3s, msg.q_tm_m3s))
 
     def _on_outlet(self, msg: OutletMeasurement):
+        self._arrived()
         self.auth.stamp_s = from_time_msg(msg.header.stamp)
         y = (msg.t_pm_k, msg.t_tm_k, msg.c_pm_kgkg, msg.d10_m, msg.d50_m, msg.d90_m)
         self._handle(self.gate.on_outlet(msg.step, from_time_msg(msg.header.stamp), y, msg.particle_count))
+
+    def _on_priming_tick(self):
+        """The history has come in (no sample for PRIMING_QUIET_S) or nothing came in
+        PRIMING_MAX_S: end the priming, release the newest step's state."""
+        now = self._steady.now().nanoseconds * 1e-9
+        quiet = self._last_arrival is not None and now - self._last_arrival >= PRIMING_QUIET_S
+        if not (quiet or now - self._priming_started >= PRIMING_MAX_S):
+            return
+        self._priming_timer.cancel()
+        out = self.gate.end_priming()
+        self.get_logger().info(
+            f"primed from the plant's history: {self.gate.primed} outlet samples in "
+            f"{now - self._priming_started:.2f} s, newest step {self.core.newest_step}")
+        self._handle(out)
+
+    def _arrived(self) -> None:
+        if self.gate.priming:
+            self._last_arrival = self._steady.now().nanoseconds * 1e-9
 
     def _on_wait_timeout(self):
         self._timer.cancel()

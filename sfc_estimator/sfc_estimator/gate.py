@@ -8,6 +8,12 @@ before the inputs of the pending one releases the pending one as it is ("forced"
 node's wall-clock wait (``input_wait_timeout_s``), which the caller runs: :meth:`StateGate.on_outlet`
 says when to start it (``Released.wait``) and the caller calls :meth:`StateGate.on_wait_timeout`
 when it expires.
+
+A restarted estimator primes (``priming``, :meth:`StateGate.end_priming`): the plant's writers keep
+their history (outlet, applied setpoints, feed: transient local), which a new reader gets at once;
+while priming, every sample is taken in and nothing is released, and at the end the state of the
+newest step is released once (the one the plant may be waiting for), its history full: no LAG new
+steps to wait for.
 """
 from __future__ import annotations
 
@@ -48,6 +54,20 @@ class StateGate:
         self.pending_step: Optional[int] = None
         self.released = 0
         self.ignored = 0
+        self.priming = False
+        self.primed = 0          # samples taken in while priming
+
+    def end_priming(self) -> Released:
+        """The history is in: release the newest step's state (if any sample came)."""
+        out = Released()
+        if not self.priming:
+            return out
+        self.priming = False
+        if self.core.newest_step is not None:
+            self.pending_step = self.core.newest_step
+            if not self._try(out):
+                self._release(out, forced=True)
+        return out
 
     # ------------------------------------------------------------------------------ events
     def on_feed(self, t_s: float, w_cryst: float) -> Released:
@@ -82,8 +102,10 @@ class StateGate:
             out.warnings.append(rej.reason)
             self._release(out, forced=True)
             return out
+        if self.priming:
+            self.primed += 1
         if not self._try(out):
-            out.wait = True
+            out.wait = not self.priming
         return out
 
     def on_wait_timeout(self) -> Released:
@@ -115,6 +137,8 @@ class StateGate:
 
     def _release(self, out: Released, forced: bool) -> None:
         self.pending_step = None
+        if self.priming:          # history: nothing goes out before the newest step's state
+            return
         st = self.core.state()
         if st is None:
             return

@@ -72,7 +72,9 @@ try:
 except KeyboardInterrupt:  # pragma: no cover - timing dependent
     quiet_exit()
 
-QOS_OUTLET = topics.volatile(topics.PUBLISH_DEPTH)   # publishers (a stalled recorder can recover)
+# the outlet and the PSD keep their history for late readers (a restarted estimator primes its NARX
+# history from it), deep enough for a stalled recorder to recover its backlog
+QOS_OUTLET = topics.latched(topics.PUBLISH_DEPTH)
 QOS_LATCHED = topics.latched(topics.LATCHED_PUBLISH_DEPTH)
 QOS_SETPOINT = topics.latched(topics.LATCHED_PUBLISH_DEPTH)
 # The setpoint subscription keeps every sample (KEEP_ALL, reliable): a flood from other writers can
