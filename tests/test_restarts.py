@@ -33,10 +33,10 @@ def test_policy_allows_at_most_n_restarts_in_a_window():
 
 
 def test_which_roles_restart():
-    """The MPC and the estimator come back; the plant too, from its checkpoint, which only ``sfc
-    run`` keeps (no launch respawn); the recorder (it would start another bag), the bridge and the
-    open loop do not."""
-    assert {r for r, p in RESTART_POLICIES.items() if p.restart} == {"mpc", "estimator", "plant"}
+    """The MPC and the estimator come back; the plant (from its checkpoint) and the recorder (into
+    the same bag) too, under ``sfc run`` only, which keeps their state (no launch respawn); the
+    bridge and the open loop do not."""
+    assert {r for r, p in RESTART_POLICIES.items() if p.restart} == {"mpc", "estimator", "plant", "recorder"}
     assert {r for r, p in RESTART_POLICIES.items() if p.restart and p.launch_respawn} == {"mpc", "estimator"}
     # the delay outlasts the short DDS lease of fastdds_restartable.xml (its ghost must be gone)
     text = open(os.path.join(ROOT, "sfc_bringup", "config", "fastdds_restartable.xml")).read()
@@ -207,6 +207,42 @@ def test_a_killed_plant_resumes_from_its_checkpoint_and_loses_no_plant_time(tmp_
     assert sorted(killed) == list(range(len(reference))) and len(killed) > 30
     assert killed == reference
     assert _states(bag) == _states(uninterrupted)
+
+
+def _answers(bag):
+    """Step -> the flows the plant applied at it (the signature aside)."""
+    from sfc_bags.reader import open_bag
+
+    out = {}
+    for _, m in open_bag(bag).decoded(["/sfc/plant/applied_setpoint"]):
+        out.setdefault(m.step, (m.q_pm_m3s, m.q_air_m3s, m.q_tm_m3s, m.source, m.held))
+    return out
+
+
+@pytest.mark.ros
+def test_a_killed_recorder_continues_the_same_bag_and_loses_no_sample(tmp_path, ros_domain, uninterrupted):
+    """SIGKILL of the recorder at step 12 of 34: ``sfc run`` restarts it, the new one continues the
+    same bag (one file, finalised: every tool reads it) and takes what was published while no
+    recorder ran from the writers' history: the bag is complete, and its outlets, NARX states and
+    applied setpoints are those of the run without the kill."""
+    from sfc_bags.reader import open_bag
+
+    p, bag = _run(tmp_path, ros_domain, "--kill", "recorder:12")
+    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
+    assert "restart: recorder died (killed by SIGKILL)" in p.stdout, p.stdout[-3000:]
+    reader = open_bag(bag)
+    assert reader.complete and not reader.truncated
+    assert reader.run_end["end"] == "completed" and reader.run_end["verdict"] == "accepted"
+    assert [r.split(" died")[0] for r in reader.run_end["restarts"]] == ["recorder"]
+    custom = reader.metadata["custom_data"]
+    assert custom["sfc_recorder_restarts"] == "1" and "continued by a restarted recorder" in custom[
+        "sfc_recorder_restart_1"]
+    assert sorted(p.name for p in bag.iterdir() if p.is_file()) == ["bag_0.mcap", "metadata.yaml"]
+    said = [m.msg for _, m in reader.decoded(["/rosout"]) if m.name == "sfc_recorder" and "continued" in m.msg]
+    assert len(said) == 1 and "from the writers' history written" in said[0], said
+    assert _outlets(bag) == _outlets(uninterrupted)
+    assert _states(bag) == _states(uninterrupted)
+    assert _answers(bag) == _answers(uninterrupted)
 
 
 @pytest.mark.parametrize("kill,problem", [

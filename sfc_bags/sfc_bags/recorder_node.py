@@ -21,11 +21,22 @@ loses at most one control step. A file-system failure (disk full, read-only, I/O
 recording: one error line, the bag cut back to its last complete chunk (readable, repairable),
 exit code 2.
 
+A recorder restarted by its supervisor (SFC_RESTART_INCARNATION set, ``sfc run``) continues the
+same bag: the killed one's file, up to its last complete chunk, is copied into a new file that
+takes its place (sfc_bags.writer), and what was published while no recorder ran comes from the
+writers' history (the graph's writers are transient local): the recorder takes everything it is
+sent until every topic of the bag has its reader again and nothing has come for
+``RECOVERY_QUIET_S`` (at most ``RECOVERY_MAX_S``), drops what the old file already holds and
+writes the rest in publication order, each message at the sim time of the latest /clock published
+before it, then records as usual.
+
 Run:  recorder_node --ros-args -p output_dir:=bags/runs/my_run -p topic_regex:='^/sfc/'
 """
 from __future__ import annotations
 
+import os
 import sys
+import threading
 import time
 from datetime import datetime, timezone
 
@@ -41,6 +52,7 @@ try:
     from sfc_contract.paths import runs_dir
     from sfc_contract.topics import CLOCK
     from sfc_ros.internals import take_queued
+    from sfc_ros.launcher import RESTART_ENV
     from sfc_ros.params import declare_config
     from sfc_ros.run import run_node
 
@@ -53,6 +65,11 @@ except KeyboardInterrupt:  # pragma: no cover - timing dependent
 
 #: messages a callback takes from its topic's queue before returning to the executor
 DRAIN_MAX = 200
+#: a restarted recorder's recovery from the writers' history: the quiet time that ends it, its
+#: longest duration, the poll period [s]
+RECOVERY_QUIET_S = 0.5
+RECOVERY_MAX_S = 10.0
+RECOVERY_POLL_S = 0.05
 
 
 def default_output_dir() -> str:
@@ -75,10 +92,17 @@ class RecorderNode(Node):
         self.depth = cfg.queue_depth
         self.hidden = cfg.include_hidden_topics
         self.record_clock = cfg.record_clock
+        restarted = bool(os.environ.get(RESTART_ENV))
         self.writer = BagWriter(out, compression=cfg.compression, chunk_size=cfg.chunk_size_bytes,
                                 flush_interval_s=cfg.flush_interval_s,
                                 custom_data=cfg.custom_data_dict(),
-                                boundary_topic=cfg.flush_on_topic or None)
+                                boundary_topic=cfg.flush_on_topic or None, resume=restarted)
+        # a restarted recorder first takes the writers' history (see the module docstring)
+        self._recovering = restarted
+        self._recovery_lock = threading.Lock()
+        self._recovered: list = []
+        self._recovery_started = time.monotonic()
+        self._recovery_last = None
         self._subs = {}
         self._skipped: set[str] = set()
         self._closed = False
@@ -102,6 +126,11 @@ class RecorderNode(Node):
                           callback_group=self._timer_group, clock=steady)
         self.get_logger().info(f"recording into {self.writer.bag_dir} (log time: "
                                f"{'/clock, sim time' if self.sim else 'receive time'})")
+        if self._recovering:
+            self.get_logger().info(f"continuing the bag: {self.writer.continued_from} messages kept from "
+                                   "the killed recorder's file; taking the writers' history")
+            self._recovery_timer = self.create_timer(RECOVERY_POLL_S, self._recovery_tick,
+                                                     callback_group=self._timer_group, clock=steady)
         self.discover()
 
     def wanted(self, name: str) -> bool:
@@ -157,7 +186,53 @@ class RecorderNode(Node):
                 f"recording {name} [{type_name}] {qos.reliability.name.lower()}/"
                 f"{qos.durability.name.lower()}")
 
+    def _recovery_tick(self) -> None:
+        now = time.monotonic()
+        quiet = self._recovery_last is not None and now - self._recovery_last >= RECOVERY_QUIET_S
+        # every topic of the bag so far has its reader again (its writers' history came with it)
+        back = all(name in self._subs for name in self.writer.topics)
+        if self._recovering and ((quiet and back) or now - self._recovery_started >= RECOVERY_MAX_S):
+            self._end_recovery()
+
+    def _end_recovery(self) -> None:
+        """Write what the writers' history brought that the bag lacks, in publication order."""
+        self._recovery_timer.cancel()
+        with self._recovery_lock:
+            self._recovering = False
+            got, self._recovered = self._recovered, []
+        got.sort(key=lambda r: (r[3], r[4]))        # publish time, sequence
+        clocks = [(publish, clock_ns(data)) for name, data, _, publish, _ in got if name == CLOCK]
+        written = dup = 0
+        latest_sim, ci = None, 0
+        for name, data, recv, publish, seq in got:
+            while ci < len(clocks) and clocks[ci][0] <= publish:
+                latest_sim = clocks[ci][1]
+                ci += 1
+            if self.writer.recorded_before(name, data):
+                dup += 1
+                continue
+            log_time = recv
+            if self.sim is not None:
+                log_time = latest_sim if latest_sim is not None else (clocks[0][1] if clocks else 0)
+            self.writer.write(name, data, log_time, publish_time_ns=publish, sequence=seq)
+            written += 1
+        if self.sim is not None and clocks:
+            self.sim.clock(time.time_ns(), clocks[-1][1])      # live from here on
+        self.get_logger().info(
+            f"continued the bag: {written} messages from the writers' history written, {dup} already "
+            f"in it ({time.monotonic() - self._recovery_started:.2f} s)")
+
     def _record(self, name: str, data, info) -> None:
+        if self._recovering:
+            with self._recovery_lock:
+                if self._recovering:
+                    now = time.time_ns()
+                    recv = info.get("received_timestamp") or now
+                    self._recovered.append((name, bytes(data), recv, info.get("source_timestamp") or recv,
+                                            info.get("publication_sequence_number", 0) or 0))
+                    self._recovery_last = time.monotonic()
+                    self.received += 1
+                    return
         now = time.time_ns()
         # receive time = when the middleware received the sample (not when the executor got to
         # it), so the bag keeps the arrival order across topics even if this process lags
@@ -234,6 +309,8 @@ class RecorderNode(Node):
             return
         if self.writer.failed is None:
             self._drain_all()
+            if self._recovering:
+                self._end_recovery()
             if self.sim is not None and self.sim.held:   # no /clock came: receive order, time 0
                 for name, held, p, seq in self.sim.release():
                     self.writer.write(name, held, 0, publish_time_ns=p, sequence=seq)

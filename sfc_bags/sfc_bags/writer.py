@@ -168,8 +168,12 @@ class BagWriter:
     def __init__(self, bag_dir, *, compression: str = "zstd", chunk_size: int = 256 * 1024,
                  flush_interval_s: float = 1.0, ament_prefixes: tuple[str, ...] = (),
                  custom_data: dict | None = None, boundary_topic: str | None = None,
-                 name: str | None = None):
+                 name: str | None = None, resume: bool = False):
+        """``resume``: continue the bag already in ``bag_dir`` (a restarted recorder): what its
+        file holds (up to its last complete chunk) is copied into a new file, which replaces the
+        old one once the copy is written, and the recording goes on in it (:meth:`_continue`)."""
         self.bag_dir = Path(bag_dir)
+        old = self._old_bag() if resume else None
         if compression not in COMPRESSIONS:
             raise ValueError(f"compression {compression!r} is not one of {sorted(COMPRESSIONS)}")
         if chunk_size < 1024:
@@ -179,7 +183,7 @@ class BagWriter:
         try:
             if self.bag_dir.exists() and not self.bag_dir.is_dir():
                 raise BagWriteError(self.bag_dir, "exists and is not a directory")
-            if self.bag_dir.exists() and any(self.bag_dir.iterdir()):
+            if old is None and self.bag_dir.exists() and any(self.bag_dir.iterdir()):
                 raise FileExistsError(f"bag directory {self.bag_dir} exists and is not empty")
             self.bag_dir.mkdir(parents=True, exist_ok=True)
         except (FileExistsError, BagWriteError):
@@ -196,16 +200,22 @@ class BagWriter:
         self.custom_data = {str(k): str(v) for k, v in (custom_data or {}).items()}
         # the bag's name (the MCAP file's stem): the directory's, unless the directory is a
         # staging one renamed at the end (sfc repair)
-        self.file_name = f"{name or self.bag_dir.name}_0.mcap"
+        self.file_name = old.path.name if old is not None else f"{name or self.bag_dir.name}_0.mcap"
         self.path = self.bag_dir / self.file_name
+        #: a continued bag: (topic, data) -> how many of the old file's messages are those bytes
+        self._old_messages: dict = {}
+        self.continued_from = 0             # messages copied from the old file
         self.metadata_path = self.bag_dir / "metadata.yaml"
         self._lock = threading.RLock()
         self.failed: BagWriteError | None = None
         self.closed = False
+        target = self.path if old is None else self.bag_dir / (self.file_name + ".continued")
         try:
-            self._fh = _File(self.path)
+            if old is not None:
+                target.unlink(missing_ok=True)       # a copy a killed restart left
+            self._fh = _File(target)
         except OSError as exc:
-            raise BagWriteError(self.path, f"cannot create ({_problem(exc)})", exc.errno) from None
+            raise BagWriteError(target, f"cannot create ({_problem(exc)})", exc.errno) from None
         # chunk boundaries are ours (size/time/boundary topic): give mcap an unreachable chunk size
         self._mcap = Writer(self._fh, chunk_size=1 << 62, compression=COMPRESSIONS[compression],
                             enable_crcs=True)
@@ -224,11 +234,60 @@ class BagWriter:
         try:
             self._fh.flush()
             self._good_offset = self._fh.written
+            if old is not None:
+                self._continue(old, target)
             self._write_metadata(finalized=False)
         except OSError as exc:
             self._fh.close()
             raise BagWriteError(getattr(exc, "filename", None) or self.bag_dir,
                                 f"cannot write ({_problem(exc)})", exc.errno) from None
+
+    def _old_bag(self):
+        """The bag a restarted recorder continues (None when the directory holds none yet)."""
+        from .reader import BAD_FILE_ERRORS, BagError, open_bag
+
+        if not self.bag_dir.is_dir() or not any(self.bag_dir.glob("*.mcap")):
+            return None
+        try:
+            return open_bag(self.bag_dir)
+        except (BagError, *BAD_FILE_ERRORS) as exc:
+            raise BagWriteError(self.bag_dir, f"cannot continue the bag in it ({exc})") from None
+
+    def _continue(self, old, target: Path) -> None:
+        """Copy the old file's topics and messages into this one, write it, and put it in the old
+        file's place (atomic: until then the old file stays). The copied messages are remembered,
+        so that the writers' history, which a restarted recorder is sent, is not written twice."""
+        for t in old.topics.values():
+            self.add_topic(t.name, t.type, t.offered_qos_profiles or None, type_hash=t.type_hash,
+                           definition=t.definition, serialization_format=t.serialization_format)
+        for m in old.messages():
+            self.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns, m.sequence)
+            key = (m.topic, bytes(m.data))
+            self._old_messages[key] = self._old_messages.get(key, 0) + 1
+            self.continued_from += 1
+        self.flush(metadata=False)
+        os.replace(target, self.path)
+        self._fh.path = self.path
+        kept = old.problem or "complete"
+        runs = int(self.custom_data.get("sfc_recorder_restarts", (old.metadata or {}).get(
+            "custom_data", {}).get("sfc_recorder_restarts", "0"))) + 1
+        self.custom_data["sfc_recorder_restarts"] = str(runs)
+        self.custom_data[f"sfc_recorder_restart_{runs}"] = (
+            f"continued by a restarted recorder: {self.continued_from} messages kept from the killed "
+            f"one's file ({kept})")
+
+    def recorded_before(self, topic: str, data) -> bool:
+        """A continued bag: whether these bytes on this topic are one of the old file's messages
+        (each one answers True once: the writers' history sends it again at most once)."""
+        key = (topic, bytes(data))
+        n = self._old_messages.get(key, 0)
+        if n <= 0:
+            return False
+        if n == 1:
+            del self._old_messages[key]
+        else:
+            self._old_messages[key] = n - 1
+        return True
 
     # ------------------------------------------------------------------ topics
     def add_topic(self, name: str, type_name: str, qos_profiles: list | None = None,

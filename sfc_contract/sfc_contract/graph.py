@@ -133,14 +133,16 @@ def restartable_env() -> Dict[str, str]:
 #: The plant restarts under ``sfc run`` only, where it has its checkpoint (sfc_plant.checkpoint: the
 #: run's log directory, a restart resumes at the step of the last checkpoint, so no plant time is
 #: lost and the outlets are those of an uninterrupted run); it is restarted when killed by a signal
-#: (its normal ends are exits). Not the recorder (a new recorder would start another bag) and not
-#: the bridge (a new one listens on a new port when the first took any free one).
+#: (its normal ends are exits). The recorder too under ``sfc run`` only: a restarted one continues
+#: the same bag (sfc_bags.recorder_node) and gets what it missed from the writers' history (the
+#: graph's writers are transient local). Not the bridge (a new one listens on a new port when the
+#: first took any free one).
 RESTART_POLICIES: Dict[str, RestartPolicy] = {
     "mpc": RestartPolicy(restart=True),
     "open_loop": RestartPolicy(restart=False),      # its one plan is the run: no second one
     "estimator": RestartPolicy(restart=True),
     "plant": RestartPolicy(restart=True, launch_respawn=False),
-    "recorder": RestartPolicy(restart=False),
+    "recorder": RestartPolicy(restart=True, launch_respawn=False),
     "bridge": RestartPolicy(restart=False),
 }
 

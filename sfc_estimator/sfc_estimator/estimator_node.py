@@ -62,7 +62,9 @@ PRIMING_POLL_S = 0.05
 PRIMING_QUIET_S = 0.3
 PRIMING_MAX_S = 5.0
 QOS_LATCHED_SUB = topics.latched_keep_all()
-QOS_STATE_PUB = topics.volatile(topics.PUBLISH_DEPTH)   # a stalled recorder can recover its backlog
+# deep enough for a stalled recorder to recover its backlog; transient local: a restarted recorder
+# gets what it missed from the writer's history
+QOS_STATE_PUB = topics.latched(topics.PUBLISH_DEPTH)
 
 TOPIC_OUTLET = topics.OUTLET
 TOPIC_FEED = topics.FEED
@@ -89,7 +91,7 @@ class EstimatorNode(Node):
         self.pub_state = self.create_publisher(
             NarxState, TOPIC_STATE, QOS_STATE_PUB,
             event_callbacks=PublisherEventCallbacks(matched=self._on_state_matched))
-        self.pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, 100)
+        self.pub_diag = self.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, topics.diagnostics_qos())
         # producer authentication (docs/authority.md): the plant's samples are verified before use
         # (a refused one is counted and does nothing: as if it had not arrived), the state is signed
         plant = cfg.authority_plant_id

@@ -501,7 +501,32 @@ def _drive(graph, spec, network, request: RunRequest, t0: float, log_dir: str, r
             last_report = time.monotonic()
             print(f"  ... {last_report - t0:.0f} s wall", flush=True)
         time.sleep(0.2)
+    _wait_for_recorder_recovery(graph, restarts, request.quiet)
     return graph.stop(last=spec.stop_last)   # the recorder gets what the others send to the end
+
+
+#: the restarted recorder's line once it has written what it missed (sfc_bags.recorder_node)
+RECORDER_RECOVERED_MARK = "continued the bag:"
+RECORDER_RECOVERY_WAIT_S = 30.0
+
+
+def _wait_for_recorder_recovery(graph, restarts, quiet: bool) -> None:
+    """A recorder restarted during the run takes what it missed from the writers' history, which
+    goes with their processes: the others are stopped only once it has said it is done (at most
+    RECORDER_RECOVERY_WAIT_S)."""
+    n = sum(r.role == "recorder" for r in restarts)
+    if not n:
+        return
+    try:
+        rec = graph.node("recorder")
+    except KeyError:
+        return
+    deadline = time.monotonic() + RECORDER_RECOVERY_WAIT_S
+    while rec.alive() and rec.output().count(RECORDER_RECOVERED_MARK) < n and time.monotonic() < deadline:
+        time.sleep(0.1)
+    if rec.output().count(RECORDER_RECOVERED_MARK) < n and not quiet:
+        print(f"  the restarted recorder did not finish taking the writers' history within "
+              f"{RECORDER_RECOVERY_WAIT_S:g} s", flush=True)
 
 
 #: the plant's checkpoint file in the run's log directory

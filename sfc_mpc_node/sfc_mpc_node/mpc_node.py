@@ -49,7 +49,8 @@ except KeyboardInterrupt:  # pragma: no cover - timing dependent
 
 # publishers keep more: a recorder stalled by a flood on /sfc/setpoint can recover the backlog
 QOS_SETPOINT_PUB = topics.latched(topics.LATCHED_PUBLISH_DEPTH)
-QOS_DIAG_PUB = topics.volatile(topics.PUBLISH_DEPTH)
+# transient local: a restarted recorder gets what it missed from the writer's history
+QOS_DIAG_PUB = topics.latched(topics.PUBLISH_DEPTH)
 
 TOPIC_STATE = topics.NARX_STATE
 TOPIC_FEED = topics.FEED

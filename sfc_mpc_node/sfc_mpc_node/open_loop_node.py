@@ -60,7 +60,7 @@ try:
 except KeyboardInterrupt:  # pragma: no cover - timing dependent
     quiet_exit()
 
-QOS_STATE = topics.volatile(10)
+QOS_STATE = topics.latched(topics.PUBLISH_DEPTH)   # history for a restarted recorder
 QOS_LATCHED = topics.latched(10)
 NODE_NAME = "sfc_open_loop"
 

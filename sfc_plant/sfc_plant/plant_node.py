@@ -48,6 +48,7 @@ try:
     import numpy as np
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from rclpy.clock import Clock, ClockType
+    from rclpy.duration import Duration
     from rclpy.exceptions import InvalidHandle, ParameterException
     from rclpy.node import Node
     from rclpy.parameter import Parameter
@@ -83,7 +84,7 @@ QOS_SETPOINT = topics.latched(topics.LATCHED_PUBLISH_DEPTH)
 # message object, oversized strings never decoded) and drained for up to DRAIN_BUDGET_S per wake-up,
 # so the plant takes samples faster than a Python flood can send them (docs/authority.md, measured).
 QOS_SETPOINT_SUB = topics.latched_keep_all()
-QOS_CLOCK = topics.volatile(topics.PUBLISH_DEPTH)
+QOS_CLOCK = topics.latched(topics.PUBLISH_DEPTH)   # history: a restarted recorder stamps what it missed
 #: longest wall time one setpoint callback keeps taking samples from the reader [s]
 DRAIN_BUDGET_S = 0.01
 #: under a flood: poll period of an empty reader within DRAIN_BUDGET_S [s]
@@ -133,7 +134,7 @@ class PlantNode(Node):
         self.pub_psd = self.create_publisher(ParticleSizeDistribution, topics.PSD, QOS_OUTLET)
         self.pub_feed = self.create_publisher(FeedCondition, topics.FEED, QOS_LATCHED)
         self.pub_applied = self.create_publisher(FlowSetpoint, topics.APPLIED_SETPOINT, QOS_SETPOINT)
-        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 100)
+        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.diagnostics_qos())
         # producer authentication (docs/authority.md): outlet, feed and applied setpoint signed with
         # the plant's own key; /clock has no signature, so any other /clock publisher is an alarm
         # command_mode changes only through an operator-signed request (docs/authority.md)
@@ -379,7 +380,32 @@ class PlantNode(Node):
     def _finish(self, a: ls.Finish):
         for t in self._step_timers:
             t.cancel()
-        self._linger_timer = self.create_timer(a.linger_s, self.loop.on_linger_done, clock=self._steady)
+        self._finished_at = time.monotonic()
+        self._said_waiting = False
+        self._linger_timer = self.create_timer(a.linger_s, self._on_linger, clock=self._steady)
+
+    def _on_linger(self):
+        """The linger is over: exit, unless a reader the start-up waited for is missing or has not
+        acknowledged every sample (a recorder restarted near the end takes what it missed from
+        this node's history, which goes with the process), for at most exit_wait_for_readers_s."""
+        wait = self.config.exit_wait_for_readers_s
+        if wait > 0 and time.monotonic() - self._finished_at < wait and not self._readers_caught_up():
+            if not self._said_waiting:
+                self._said_waiting = True
+                self.get_logger().info(f"finished; waiting (at most {wait:g} s) for the outlet's readers to "
+                                       "be back and acknowledge every sample")
+            return
+        self.loop.on_linger_done()
+
+    def _readers_caught_up(self) -> bool:
+        cfg = self.config
+        if self.pub_outlet.get_subscription_count() < cfg.startup_min_outlet_subscribers:
+            return False
+        if self._missing_subscribers(topics.OUTLET, cfg.startup_outlet_subscriber_nodes):
+            return False
+        ack = Duration(seconds=0.05)
+        return all(p.wait_for_all_acked(ack) for p in (self.pub_outlet, self.pub_applied, self.pub_clock,
+                                                        self.pub_diag))
 
     def _exit(self, a: ls.Exit):
         self._linger_timer.cancel()

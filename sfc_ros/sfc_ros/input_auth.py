@@ -109,7 +109,7 @@ class NodeAuth:
             self.watches[topic] = la.PublisherWatch(topic, producer)
         self.alarms = 0
         self._inputs: list = []
-        self.pub_diag = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 100)
+        self.pub_diag = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, topics.diagnostics_qos())
         self.steady_clock = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = node.create_timer(report_period_s, self.report, clock=self.steady_clock)
         self.stamp_s = 0.0          # the node sets the sim time its reports carry

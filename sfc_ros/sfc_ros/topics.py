@@ -31,6 +31,13 @@ PUBLISH_DEPTH = 1000
 LATCHED_PUBLISH_DEPTH = 100
 
 
+def diagnostics_qos() -> QoSProfile:
+    """/diagnostics of the graph's nodes: transient local, keep last 100, so that a restarted
+    recorder gets from every writer's history what it missed (the recorder subscribes transient
+    local only when every publisher offers it)."""
+    return latched(100)
+
+
 def volatile(depth: int = 10) -> QoSProfile:
     """Reliable, volatile, keep last `depth`."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
