@@ -24,10 +24,11 @@ in-process runner use. In this file:
     launch); removed once every node of the run has exited (they read them at start-up; nothing
     after the run needs them). Only a launch killed outright (SIGKILL) leaves them there.
 
-* a node whose role has a restart policy (sfc_contract.graph.RESTART_POLICIES: the MPC and the
-  estimator; the plant resumes from its checkpoint under ``sfc run`` only) is respawned when it dies (launch_ros ``respawn``, ``respawn_delay`` the policy's
-  delay; launch counts no restarts, ``sfc run`` does), in the short-lease DDS profile
-  ``config/fastdds_restartable.xml`` so that its ghost has left before it comes back.
+* the MPC and the estimator (sfc_contract.graph.RESTART_POLICIES) are respawned when they die
+  (launch_ros ``respawn``, ``respawn_delay`` the policy's delay; launch counts no restarts, ``sfc
+  run`` does), in the short-lease DDS profile ``config/fastdds_restartable.xml`` so that the ghost
+  has left before the new process comes back. The plant (from its checkpoint) and the recorder
+  (into the same bag) restart under ``sfc run`` only, which keeps what they resume from.
 
 The plant owns /clock; every other node runs on sim time. The plant waits for the MPC's setpoint
 publisher, for its outlet subscribers (the estimator, the recorder and the bridge) and for the
