@@ -33,11 +33,11 @@ def test_policy_allows_at_most_n_restarts_in_a_window():
 
 
 def test_which_roles_restart():
-    """The MPC and the estimator come back; the plant (from its checkpoint) and the recorder (into
-    the same bag) too, under ``sfc run`` only, which keeps their state (no launch respawn); the
-    bridge and the open loop do not."""
-    assert {r for r, p in RESTART_POLICIES.items() if p.restart} == {"mpc", "estimator", "plant", "recorder"}
-    assert {r for r, p in RESTART_POLICIES.items() if p.restart and p.launch_respawn} == {"mpc", "estimator"}
+    """The MPC, the estimator and the bridge come back; the plant (from its checkpoint) and the
+    recorder (into the same bag) too, under ``sfc run`` only, which keeps their state (no launch
+    respawn); the open loop does not (its one plan is the run)."""
+    assert {r for r, p in RESTART_POLICIES.items() if p.restart} == {"mpc", "estimator", "plant", "recorder", "bridge"}
+    assert {r for r, p in RESTART_POLICIES.items() if p.restart and p.launch_respawn} == {"mpc", "estimator", "bridge"}
     # the delay outlasts the short DDS lease of fastdds_restartable.xml (its ghost must be gone)
     text = open(os.path.join(ROOT, "sfc_bringup", "config", "fastdds_restartable.xml")).read()
     assert "<leaseDuration><sec>4</sec>" in text
@@ -170,7 +170,8 @@ def test_a_killed_mpc_or_estimator_comes_back_and_the_run_completes(tmp_path, ro
     if role == "estimator":
         primed = [m.msg for _, m in reader.decoded(["/rosout"]) if m.name == node_name and "primed" in m.msg]
         assert len(primed) == 1 and int(primed[0].rsplit("newest step ", 1)[1]) >= 12, primed
-        assert _states(bag) == _states(uninterrupted)
+        got, want = _states(bag), _states(uninterrupted)
+        assert got == want, (primed, [(k, got.get(k), want.get(k)) for k in sorted(want) if got.get(k) != want[k]][:2])
         assert _outlets(bag) == _outlets(uninterrupted)
 
 
@@ -243,6 +244,67 @@ def test_a_killed_recorder_continues_the_same_bag_and_loses_no_sample(tmp_path, 
     assert _outlets(bag) == _outlets(uninterrupted)
     assert _states(bag) == _states(uninterrupted)
     assert _answers(bag) == _answers(uninterrupted)
+
+
+@pytest.mark.ros
+def test_a_killed_bridge_comes_back_on_its_port_and_a_viewer_reconnects(tmp_path, ros_domain):
+    """SIGKILL of the Foxglove bridge at step 5 of ``sfc run --live``: it is restarted on the same
+    port, a viewer that connects again receives the outlets, and the run completes."""
+    import select
+    import socket
+    import time
+
+    from sfc_foxglove.wsclient import FoxgloveClient
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "bag"
+    proc = subprocess.Popen([SFC, "run", "--model", "nn", "--steps", "150", "--out", str(out), "--live",
+                             "--live-port", str(port), "--kill", "bridge:5", "--domain-id", str(ros_domain)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seen, got = "", 0
+    try:
+        deadline = time.monotonic() + 300
+        while "restart: bridge died" not in seen:
+            assert proc.poll() is None and time.monotonic() < deadline, seen[-3000:]
+            if select.select([proc.stdout], [], [], 1.0)[0]:
+                seen += proc.stdout.readline()
+        client = None
+        while client is None and time.monotonic() < deadline:   # the new bridge starts listening
+            try:
+                client = FoxgloveClient(f"ws://127.0.0.1:{port}", open_timeout=2.0)
+            except OSError:
+                time.sleep(0.2)
+        assert client is not None, f"no bridge on port {port} after its restart"
+        with client:
+            client.subscribe(["/sfc/plant/outlet"])
+            client.run_until(lambda c: c.counts.get("/sfc/plant/outlet", 0) >= 3, 120.0)
+            got = client.counts.get("/sfc/plant/outlet", 0)
+        rest, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert got >= 3, f"the reconnected viewer got {got} outlets"
+    assert proc.returncode == 0, (seen + rest)[-3000:] + err[-3000:]
+
+
+@pytest.mark.ros
+@pytest.mark.slow       # 32 runs, ~12 min: the whole matrix (make bench has it with the CQR MPC)
+def test_the_kill_matrix(tmp_path, ros_available):
+    """Each role SIGKILLed at start-up, mid-run and in the last steps, two seeds: every run
+    completes, its verdict accepts it and names the restart, the bag misses no sample; for every
+    role but the MPC the outlets, NARX states and applied setpoints are those of the run without
+    the kill (the MPC's held steps change the flows after it)."""
+    from sfc_bench.restarts import kill_matrix
+
+    cases = kill_matrix("nn", steps=20, seeds=(1, 2), tmp=str(tmp_path))
+    assert len(cases) == 2 * 5 * 3
+    bad = [c.line() for c in cases if not (c.exit_code == 0 and c.accepted and c.named and c.samples_lost == 0)]
+    bad += [c.line() for c in cases if c.role != "mpc"
+            and (c.outlets_differing, c.states_differing, c.answers_differing) != (0, 0, 0)]
+    assert not bad, "\n".join(bad)
 
 
 @pytest.mark.parametrize("kill,problem", [

@@ -1,90 +1,182 @@
-"""What a node's crash costs the loop: ``sfc run --kill ROLE:STEP`` through the experiment API.
+"""What a node's crash costs the loop: the kill matrix, ``sfc run --kill ROLE:STEP`` through the
+experiment API.
 
-Case study 1 with the CQR MPC (60 control steps, quick: 30), each restartable role (the MPC, the
-estimator, the plant: sfc_contract.graph.RESTART_POLICIES) SIGKILLed at plant step 20, two seeds;
-the run goes on and its verdict names the restart. Per role, the median over the seeds of:
+Case study 1 with the CQR MPC (40 control steps; quick: 20, one seed, the mid-run point only):
+each role (sfc_contract.graph.RESTART_POLICIES: the MPC, the estimator, the plant, the recorder,
+the bridge) SIGKILLed when the plant publishes step 0 (start-up), the middle step (mid-run) and the
+step before the last (the last steps), seeds 1 and 2, each run compared with the uninterrupted run
+of its seed. Per role, over its runs:
 
-``restart_held_steps_<role>``      steps the plant held while the restarted node was away (the
-                                   issue's target: MPC <= 2 on case study 1, lockstep timeout 10 s)
-``restart_fallbacks_<role>``       fallback setpoints over the run (the estimator's refilled history)
-``restart_wall_s_<role>``          wall seconds from the kill being seen to the new process started
-                                   (the policy's delay, 5 s, plus the supervisor's 0.2 s poll)
-``restart_accepted_<role>``        share of the runs the verdict accepted (1 expected)
-``restart_run_wall_ratio_<role>``  the run's wall time over the uninterrupted run's (same seed)
-``restart_outlets_differing_<role>`` steps whose outlet in the bag differs from the uninterrupted
-                                   run's (the plant resumes from its checkpoint: 0 expected)
+``restart_held_steps_<role>``        median steps the plant held while the restarted node was away
+                                     (targets: 0 for every role but the MPC, MPC <= 2)
+``restart_fallbacks_<role>``         median fallback setpoints over the run
+``restart_wall_s_<role>``            median wall s from the kill being seen to the new process
+                                     started (the policy's delay, 5 s, and the 0.2 s poll)
+``restart_samples_lost_<role>``      the most per-step samples (outlet, NARX state, setpoint,
+                                     applied setpoint) the bag misses in any run (target 0)
+``restart_outlets_differing_<role>`` the most steps whose outlet differs from the uninterrupted
+                                     run's in any run (0 for all but the MPC, whose held steps
+                                     change the flows)
+``restart_accepted_<role>``          share of the runs the verdict accepted, the restart named (1)
+``restart_run_wall_ratio_<role>``    median wall time over the uninterrupted run's
 
 And the plant's checkpoint (sfc_plant.checkpoint), in one process on the default scenario's steady
 state, interleaved with the plant's steps (200 steps, quick: 60):
 
-``checkpoint_ms_per_step``         median wall ms of one checkpoint write
-``plant_step_ms``                  median wall ms of one plant step (one 50 s sample simulated)
-``checkpoint_share_of_step``       median over the steps of checkpoint / step (target <= 0.05)
+``checkpoint_ms_per_step``           median wall ms of one checkpoint write
+``plant_step_ms``                    median wall ms of one plant step (one 50 s sample simulated)
+``checkpoint_share_of_step``         median over the steps of checkpoint / step (target <= 0.05)
+
+``kill_matrix`` is the same matrix for the slow test (tests/test_restarts.py), on any model.
 """
 from __future__ import annotations
 
+import socket
 import statistics
 import tempfile
+from dataclasses import dataclass
+from typing import Dict, Optional, Sequence, Tuple
 
-ROLES = ("mpc", "estimator", "plant")
-KILL_STEP = 20
+ROLES = ("mpc", "estimator", "plant", "recorder", "bridge")
+POINTS = ("start-up", "mid-run", "last steps")
 
 
-def _run(out: str, seed: int, steps: int, kill: str = ""):
+@dataclass
+class KillCase:
+    """One run of the matrix, against the uninterrupted run of its seed."""
+
+    role: str
+    point: str
+    seed: int
+    step: int
+    exit_code: int
+    accepted: bool
+    reason: str
+    restarts: Tuple[str, ...]
+    held: int
+    fallbacks: int
+    samples_lost: int
+    outlets_differing: int
+    states_differing: int
+    answers_differing: int
+    restart_wall_s: Optional[float]
+    wall_ratio: float
+
+    @property
+    def named(self) -> bool:
+        return any(r.startswith(f"{self.role} died") for r in self.restarts)
+
+    def line(self) -> str:
+        return (f"{self.role} at {self.point} (step {self.step}), seed {self.seed}: exit {self.exit_code}, "
+                f"{'accepted' if self.accepted else 'rejected: ' + self.reason}; restarts {list(self.restarts)}; "
+                f"held {self.held}, fallbacks {self.fallbacks}, lost {self.samples_lost}, differing outlets "
+                f"{self.outlets_differing} / states {self.states_differing} / answers {self.answers_differing}")
+
+
+def kill_step(point: str, max_steps: int) -> int:
+    return {"start-up": 0, "mid-run": max_steps // 2, "last steps": max_steps - 2}[point]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _run(out: str, model: str, seed: int, steps: int, role: str = "", step: int = 0, live: bool = False):
     from sfc_experiments import RunRequest, run_experiment
     from sfc_experiments.request import Fault
     from sfc_ros.launcher import allocate_domain, release_domain
 
-    faults = (Fault("kill_node", f"--kill {kill}:{KILL_STEP}", at_step=KILL_STEP, role=kill),) if kill else ()
+    faults = (Fault("kill_node", f"--kill {role}:{step}", at_step=step, role=role),) if role else ()
     domain = allocate_domain()
     try:
-        return run_experiment(RunRequest(scenario="case_study_1", model="cqr", out=out, seed=seed,
+        return run_experiment(RunRequest(scenario="case_study_1", model=model, out=out, seed=seed,
                                          control_steps=steps, domain_id=domain, quiet=True, faults=faults,
-                                         analyze=False))
+                                         analyze=False, live=live, live_port=_free_port() if live else 8765))
     finally:
         release_domain(domain)
 
 
-def run(quick: bool = False) -> list:
-    steps = 30 if quick else 60
-    seeds = (1,) if quick else (1, 2)
-    per: dict = {r: {"held": [], "fallbacks": [], "wall": [], "accepted": [], "ratio": [], "differ": []}
-                 for r in ROLES}
-    with tempfile.TemporaryDirectory(prefix="sfc_bench_restarts_") as tmp:
-        for seed in seeds:
-            base = _run(f"{tmp}/base_{seed}", seed, steps)
-            for role in ROLES:
-                res = _run(f"{tmp}/{role}_{seed}", seed, steps, kill=role)
-                r = per[role]
-                r["held"].append(res.verdict.restart_held_steps)
-                r["fallbacks"].append(res.verdict.fallbacks)
-                r["wall"].extend(x.restarted_wall_s - x.died_wall_s for x in res.restarts)
-                r["accepted"].append(1.0 if res.verdict.accepted and res.restarts else 0.0)
-                r["ratio"].append(res.wall_s / base.wall_s)
-                r["differ"].append(_outlets_differing(f"{tmp}/base_{seed}", f"{tmp}/{role}_{seed}"))
-    out = []
-    for role, r in per.items():
-        out += [(f"restart_held_steps_{role}", statistics.median(r["held"]), "steps"),
-                (f"restart_fallbacks_{role}", statistics.median(r["fallbacks"]), "setpoints"),
-                (f"restart_wall_s_{role}", statistics.median(r["wall"]) if r["wall"] else float("nan"), "s"),
-                (f"restart_accepted_{role}", statistics.mean(r["accepted"]), "share"),
-                (f"restart_run_wall_ratio_{role}", statistics.median(r["ratio"]), "x"),
-                (f"restart_outlets_differing_{role}", statistics.median(r["differ"]), "steps")]
-    return out + checkpoint_cost(60 if quick else 200)
+def by_step(bag: str) -> Dict[str, dict]:
+    """Kind -> step -> what the bag holds of it (the signature aside: a new process signs anew):
+    the plant's outlets, the estimator's NARX states, the applied setpoints."""
+    import math
 
-
-def _outlets_differing(base: str, other: str) -> int:
-    """Steps whose outlet (what the plant measured; the signature aside) differs between two bags,
-    a step missing from one of them included."""
     from sfc_bags.reader import open_bag
 
-    def outlets(path):
-        return {m.step: (m.header.stamp.sec, m.header.stamp.nanosec, m.t_pm_k, m.t_tm_k, m.c_pm_kgkg,
-                         m.d10_m, m.d50_m, m.d90_m, m.particle_count)
-                for _, m in open_bag(path).decoded(["/sfc/plant/outlet"])}
+    def plain(values):
+        return tuple("nan" if isinstance(v, float) and math.isnan(v) else v for v in values)
 
-    a, b = outlets(base), outlets(other)
+    out: Dict[str, dict] = {"outlet": {}, "state": {}, "applied": {}}
+    reader = open_bag(bag)
+    for _, m in reader.decoded(["/sfc/plant/outlet"]):
+        out["outlet"].setdefault(m.step, plain((m.header.stamp.sec, m.header.stamp.nanosec, m.t_pm_k, m.t_tm_k,
+                                                m.c_pm_kgkg, m.d10_m, m.d50_m, m.d90_m, m.particle_count)))
+    for _, m in reader.decoded(["/sfc/estimator/narx_state"]):
+        out["state"].setdefault(m.step, (plain(m.y_history), plain(m.u_history), m.w_cryst, m.valid))
+    for _, m in reader.decoded(["/sfc/plant/applied_setpoint"]):
+        out["applied"].setdefault(m.step, (m.q_pm_m3s, m.q_air_m3s, m.q_tm_m3s, m.source, m.held))
+    return out
+
+
+def _differing(a: dict, b: dict) -> int:
     return sum(a.get(k) != b.get(k) for k in set(a) | set(b))
+
+
+def kill_matrix(model: str = "cqr", steps: int = 40, seeds: Sequence[int] = (1, 2),
+                roles: Sequence[str] = ROLES, points: Sequence[str] = POINTS, tmp: str = "",
+                progress=None) -> list:
+    """The matrix's runs (:class:`KillCase`), each against the uninterrupted run of its seed."""
+    cases = []
+    with tempfile.TemporaryDirectory(prefix="sfc_kill_matrix_", dir=tmp or None) as d:
+        for seed in seeds:
+            base = _run(f"{d}/base_{seed}", model, seed, steps)
+            if not base.verdict.accepted:
+                raise RuntimeError(f"the uninterrupted run (seed {seed}) was rejected: {base.verdict.reason}")
+            ref = by_step(base.bag)
+            max_steps = base.scenario.max_steps
+            for role in roles:
+                for point in points:
+                    step = kill_step(point, max_steps)
+                    res = _run(f"{d}/{role}_{point.replace(' ', '_')}_{seed}", model, seed, steps, role, step,
+                               live=role == "bridge")
+                    got = by_step(res.bag) if res.bag else {k: {} for k in ref}
+                    lost = sum(len(v) for v in res.completeness.missing.values()) if res.completeness else -1
+                    walls = [r.restarted_wall_s - r.died_wall_s for r in res.restarts]
+                    case = KillCase(role, point, seed, step, int(res.verdict.exit_code), res.verdict.accepted,
+                                    res.verdict.reason, res.verdict.restarts, res.verdict.restart_held_steps,
+                                    res.verdict.fallbacks, lost, _differing(ref["outlet"], got["outlet"]),
+                                    _differing(ref["state"], got["state"]),
+                                    _differing(ref["applied"], got["applied"]),
+                                    statistics.median(walls) if walls else None, res.wall_s / base.wall_s)
+                    cases.append(case)
+                    if progress is not None:
+                        progress(case)
+    return cases
+
+
+def figures(cases: Sequence[KillCase]) -> list:
+    out = []
+    for role in dict.fromkeys(c.role for c in cases):
+        rc = [c for c in cases if c.role == role]
+        walls = [c.restart_wall_s for c in rc if c.restart_wall_s is not None]
+        out += [(f"restart_held_steps_{role}", statistics.median(c.held for c in rc), "steps"),
+                (f"restart_fallbacks_{role}", statistics.median(c.fallbacks for c in rc), "setpoints"),
+                (f"restart_wall_s_{role}", statistics.median(walls) if walls else float("nan"), "s"),
+                (f"restart_samples_lost_{role}", max(c.samples_lost for c in rc), "samples"),
+                (f"restart_outlets_differing_{role}", max(c.outlets_differing for c in rc), "steps"),
+                (f"restart_accepted_{role}", statistics.mean(1.0 if c.accepted and c.named else 0.0
+                                                             for c in rc), "share"),
+                (f"restart_run_wall_ratio_{role}", statistics.median(c.wall_ratio for c in rc), "x")]
+    return out
+
+
+def run(quick: bool = False) -> list:
+    cases = kill_matrix("cqr", steps=20 if quick else 40, seeds=(1,) if quick else (1, 2),
+                        points=("mid-run",) if quick else POINTS,
+                        progress=lambda c: print(f"  kill matrix: {c.line()}", flush=True))
+    return figures(cases) + checkpoint_cost(60 if quick else 200)
 
 
 def checkpoint_cost(steps: int) -> list:

@@ -39,7 +39,7 @@ sfc_plant:
     startup_timeout_s: 30.0          # longest wall wait for the two conditions above
     startup_settle_s: 0.5            # wall delay after they hold, before step 0
     exit_linger_s: 0.5               # after max_steps: wall time to deliver the last messages
-    exit_wait_for_readers_s: 30.0    # then at most this long for the outlet's readers to be back and acknowledge all
+    exit_wait_for_readers_s: 0.0     # then at most this long for the outlet's readers to be back and acknowledge all (sfc run: 30)
     controller_lost_timeout_s: 60.0  # lockstep: controller gone from /sfc/setpoint this long (wall s) -> exit 4 (0 = never)
     # command authority (docs/authority.md): the deployment's key file (hex, mode 0600); '' = OFF
     # (development: anyone on the domain commands the plant). sfc run and the launch file pass one.

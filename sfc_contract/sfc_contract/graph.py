@@ -135,15 +135,15 @@ def restartable_env() -> Dict[str, str]:
 #: lost and the outlets are those of an uninterrupted run); it is restarted when killed by a signal
 #: (its normal ends are exits). The recorder too under ``sfc run`` only: a restarted one continues
 #: the same bag (sfc_bags.recorder_node) and gets what it missed from the writers' history (the
-#: graph's writers are transient local). Not the bridge (a new one listens on a new port when the
-#: first took any free one).
+#: graph's writers are transient local). The bridge: a new one listens on the same address and
+#: port (``live_port``; with port 0 on a new one, in its log), and the viewers reconnect.
 RESTART_POLICIES: Dict[str, RestartPolicy] = {
     "mpc": RestartPolicy(restart=True),
     "open_loop": RestartPolicy(restart=False),      # its one plan is the run: no second one
     "estimator": RestartPolicy(restart=True),
     "plant": RestartPolicy(restart=True, launch_respawn=False),
     "recorder": RestartPolicy(restart=True, launch_respawn=False),
-    "bridge": RestartPolicy(restart=False),
+    "bridge": RestartPolicy(restart=True),
 }
 
 

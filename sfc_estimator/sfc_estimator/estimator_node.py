@@ -18,7 +18,8 @@ Run it with use_sim_time:=true in the graph (the stamps it publishes are the mea
 
 Restarted by its supervisor (SFC_RESTART_INCARNATION set), it first primes from the history the
 plant's writers keep (transient local: the outlets, the applied setpoints and the feed of the run
-so far), releasing nothing, until no sample has come for PRIMING_QUIET_S; then it releases the
+so far), releasing nothing, until every input is matched with its writer and no sample has come for
+PRIMING_QUIET_S; then it releases the
 newest step's state, its NARX history full (sfc_estimator.gate). No LAG new steps to wait for.
 
 Parameters: :class:`sfc_estimator.narx.EstimatorConfig` (sfc_bringup/config/estimator.yaml).
@@ -59,7 +60,7 @@ QOS_OUTLET_SUB = topics.volatile_keep_all()
 QOS_OUTLET_PRIMING_SUB = topics.latched_keep_all()
 #: priming of a restarted estimator: poll period, quiet time that ends it, longest wait [s]
 PRIMING_POLL_S = 0.05
-PRIMING_QUIET_S = 0.3
+PRIMING_QUIET_S = 0.5
 PRIMING_MAX_S = 5.0
 QOS_LATCHED_SUB = topics.latched_keep_all()
 # deep enough for a stalled recorder to recover its backlog; transient local: a restarted recorder
@@ -105,13 +106,16 @@ class EstimatorNode(Node):
 
         restarted = bool(os.environ.get(RESTART_ENV))
 
+        self._input_subs = []
+
         def subscribe_inputs():
             # (the subscriptions verify: the callbacks see only what the plant signed)
-            self.auth.subscribe(OutletMeasurement, TOPIC_OUTLET, self._on_outlet,
-                                QOS_OUTLET_PRIMING_SUB if restarted else QOS_OUTLET_SUB, kind=la.OUTLET)
-            self.auth.subscribe(FlowSetpoint, self.p_input_topic, self._on_input, QOS_LATCHED_SUB,
-                                kind=la.APPLIED if la.APPLIED in inputs else None)
-            self.auth.subscribe(FeedCondition, TOPIC_FEED, self._on_feed, QOS_LATCHED_SUB, kind=la.FEED)
+            self._input_subs = [
+                self.auth.subscribe(OutletMeasurement, TOPIC_OUTLET, self._on_outlet,
+                                    QOS_OUTLET_PRIMING_SUB if restarted else QOS_OUTLET_SUB, kind=la.OUTLET),
+                self.auth.subscribe(FlowSetpoint, self.p_input_topic, self._on_input, QOS_LATCHED_SUB,
+                                    kind=la.APPLIED if la.APPLIED in inputs else None),
+                self.auth.subscribe(FeedCondition, TOPIC_FEED, self._on_feed, QOS_LATCHED_SUB, kind=la.FEED)]
 
         # the inputs once the state's readers are matched (sfc_ros.readiness; at once by default)
         self._ready = WhenMatched(self, [(TOPIC_STATE, self.pub_state, cfg.startup_min_state_subscribers)],
@@ -125,6 +129,7 @@ class EstimatorNode(Node):
             self.gate.priming = True
             self._priming_started = self._steady.now().nanoseconds * 1e-9
             self._last_arrival = None
+            self._matched_at = None
             self._priming_timer = self.create_timer(PRIMING_POLL_S, self._on_priming_tick, clock=self._steady)
         self.get_logger().info(f"estimator ready: lag {cfg.lag}, sample {cfg.sample_time_s:g} s, inputs "
                                f"from {self.p_input_topic}, psd smoothing "
@@ -150,10 +155,14 @@ class EstimatorNode(Node):
         self._handle(self.gate.on_outlet(msg.step, from_time_msg(msg.header.stamp), y, msg.particle_count))
 
     def _on_priming_tick(self):
-        """The history has come in (no sample for PRIMING_QUIET_S) or nothing came in
-        PRIMING_MAX_S: end the priming, release the newest step's state."""
+        """The history has come in (every input matched with its writer, then no sample for
+        PRIMING_QUIET_S), or PRIMING_MAX_S passed: end the priming, release the newest step's state."""
         now = self._steady.now().nanoseconds * 1e-9
-        quiet = self._last_arrival is not None and now - self._last_arrival >= PRIMING_QUIET_S
+        matched = bool(self._input_subs) and all(s.get_publisher_count() > 0 for s in self._input_subs)
+        if matched and self._matched_at is None:
+            self._matched_at = now          # the last writer's history comes after its match
+        quiet = (matched and self._last_arrival is not None
+                 and now - max(self._last_arrival, self._matched_at) >= PRIMING_QUIET_S)
         if not (quiet or now - self._priming_started >= PRIMING_MAX_S):
             return
         self._priming_timer.cancel()

@@ -58,15 +58,17 @@ class StateGate:
         self.primed = 0          # samples taken in while priming
 
     def end_priming(self) -> Released:
-        """The history is in: release the newest step's state (if any sample came)."""
+        """The history is in: the newest step's state is released (if any sample came), at once
+        when its inputs are in, else as a pending one (``Released.wait``)."""
         out = Released()
         if not self.priming:
             return out
         self.priming = False
         if self.core.newest_step is not None:
+            # pending as if its outlet had just come: released now, or once its inputs are in (or
+            # the caller's wait for them expires), as any state
             self.pending_step = self.core.newest_step
-            if not self._try(out):
-                self._release(out, forced=True)
+            out.wait = not self._try(out)
         return out
 
     # ------------------------------------------------------------------------------ events

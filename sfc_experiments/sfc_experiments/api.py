@@ -375,8 +375,10 @@ def _run_graph_nodes(request: RunRequest, scenario: Scenario, out: str, log_dir:
     # (recorder.keyring: every producer's, to check the bag)
     rings = provision_keyrings(log_dir, roles=("plant", "estimator", "mpc", "recorder"))
     spec = graph_spec(request, scenario, out, fresh_key_file(os.path.join(log_dir, "authority.key")), rings)
-    # the plant's checkpoint (sfc_plant.checkpoint), where its restart resumes: this run's own
-    spec = spec.with_parameters("plant", checkpoint_file=os.path.join(log_dir, PLANT_CHECKPOINT))
+    # the plant's checkpoint (sfc_plant.checkpoint), where its restart resumes: this run's own; and
+    # its end waits for its outlet's readers (a restarted recorder taking the plant's history)
+    spec = spec.with_parameters("plant", checkpoint_file=os.path.join(log_dir, PLANT_CHECKPOINT),
+                                exit_wait_for_readers_s=PLANT_EXIT_WAIT_S)
     solver = requested_solver(spec)
     from .faults import LocalFaults
 
@@ -501,6 +503,14 @@ def _drive(graph, spec, network, request: RunRequest, t0: float, log_dir: str, r
             last_report = time.monotonic()
             print(f"  ... {last_report - t0:.0f} s wall", flush=True)
         time.sleep(0.2)
+    # a death the run's end came before the restart of: restarted now, so that every restart the
+    # policy called for happens and the verdict names it (the new process is stopped with the rest)
+    for name, (_, died) in due.items():
+        code = graph.node(name).popen.returncode
+        new = graph.restart(name)
+        restarts.append(Restart(name, new.incarnation, code, died - t0, time.monotonic() - t0))
+        if not request.quiet:
+            print(f"  restart: {restarts[-1].line()} (the run had ended)", flush=True)
     _wait_for_recorder_recovery(graph, restarts, request.quiet)
     return graph.stop(last=spec.stop_last)   # the recorder gets what the others send to the end
 
@@ -531,6 +541,8 @@ def _wait_for_recorder_recovery(graph, restarts, quiet: bool) -> None:
 
 #: the plant's checkpoint file in the run's log directory
 PLANT_CHECKPOINT = "plant.checkpoint"
+#: the plant's longest wait at its end for its outlet's readers (sfc_plant.config)
+PLANT_EXIT_WAIT_S = 30.0
 
 
 def _killed_restartable(node, policies, restarted_at) -> bool:

@@ -34,6 +34,8 @@ from typing import Dict, Mapping, Optional, Tuple
 
 import numpy as np
 
+from sfc_plant.sim.simulator import SLUG_FIELDS
+
 MAGIC = b"SFCCKPT1"
 #: header: magic, slot size [bytes]
 _HEADER = struct.Struct("<8sQ")
@@ -227,6 +229,8 @@ def plant_state(loop) -> Tuple[dict, Dict[str, np.ndarray]]:
     st = r.sim.get_state(copy=False)
     sim_meta, arrays = Simulator.state_document(st)
     arrays["particles"] = Gather(st["particle_segments"])
+    # the slug fields as one block (one copy, one table entry, instead of one per field)
+    arrays["slugs"] = np.stack([arrays.pop("slug_" + f) for f in SLUG_FIELDS])
     a = loop.authority
     meta = {
         "format": "sfc-plant-checkpoint", "version": PLANT_CHECKPOINT_VERSION,
@@ -296,6 +300,11 @@ def restore_runner(meta: dict, arrays: Mapping[str, np.ndarray], feed, schedule,
     from sfc_plant.plant_core import Flows, PlantRunner
     from sfc_plant.sim import PlantParams, Simulator
 
+    arrays = dict(arrays)
+    slugs = arrays.pop("slugs", None)
+    if slugs is None or slugs.ndim != 2 or slugs.shape[0] != len(SLUG_FIELDS):
+        raise CheckpointError(f"checkpoint {source}: no slug block of {len(SLUG_FIELDS)} fields")
+    arrays.update({"slug_" + f: slugs[i] for i, f in enumerate(SLUG_FIELDS)})
     st = Simulator.state_from_document(meta["sim"], arrays, source)
     sim = Simulator(PlantParams.from_dict(st["params"], source=str(source)), seed=st["seed"])
     sim.set_state(st)

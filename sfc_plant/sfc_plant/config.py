@@ -123,9 +123,9 @@ class PlantNodeConfig:
         0.5, "after max_steps: keep the node alive this long so the last messages are delivered",
         lo=0.0, hi=60.0)
     exit_wait_for_readers_s: float = param(
-        30.0, "after the linger: wait at most this long (wall) until the outlet has the readers the "
+        0.0, "after the linger: wait at most this long (wall) until the outlet has the readers the "
         "start-up waited for and they have acknowledged every sample (a restarted recorder takes "
-        "what it missed from this node's history); 0 = exit after the linger", lo=0.0, hi=3600.0)
+        "what it missed from this node's history; sfc run sets 30); 0 = exit after the linger", lo=0.0, hi=3600.0)
     controller_lost_timeout_s: float = param(
         60.0, "lockstep: end the run with exit code 4 once the commanding controller, seen on "
         "/sfc/setpoint before, has been gone from it this many wall seconds (it died, or its host "

@@ -386,8 +386,10 @@ class PlantNode(Node):
 
     def _on_linger(self):
         """The linger is over: exit, unless a reader the start-up waited for is missing or has not
-        acknowledged every sample (a recorder restarted near the end takes what it missed from
-        this node's history, which goes with the process), for at most exit_wait_for_readers_s."""
+        acknowledged every sample (a recorder restarted near the end takes what it missed from this
+        node's history, which goes with the process; a killed reader's ghost never acknowledges),
+        for at most exit_wait_for_readers_s (0: off, the default; ``sfc run`` sets it, its nodes
+        send a heartbeat every 0.1 s, so the wait costs a tenth of a second, not Fast DDS's 3 s)."""
         wait = self.config.exit_wait_for_readers_s
         if wait > 0 and time.monotonic() - self._finished_at < wait and not self._readers_caught_up():
             if not self._said_waiting:
@@ -395,6 +397,9 @@ class PlantNode(Node):
                 self.get_logger().info(f"finished; waiting (at most {wait:g} s) for the outlet's readers to "
                                        "be back and acknowledge every sample")
             return
+        if self._said_waiting:
+            self.get_logger().info(f"the outlet's readers have every sample after "
+                                   f"{time.monotonic() - self._finished_at:.1f} s; exiting")
         self.loop.on_linger_done()
 
     def _readers_caught_up(self) -> bool:
@@ -403,9 +408,10 @@ class PlantNode(Node):
             return False
         if self._missing_subscribers(topics.OUTLET, cfg.startup_outlet_subscriber_nodes):
             return False
+        # the per-step samples (the bag's completeness); /diagnostics, sent at its own pace, is not
+        # waited for (its acknowledgement can take seconds)
         ack = Duration(seconds=0.05)
-        return all(p.wait_for_all_acked(ack) for p in (self.pub_outlet, self.pub_applied, self.pub_clock,
-                                                        self.pub_diag))
+        return all(p.wait_for_all_acked(ack) for p in (self.pub_outlet, self.pub_applied, self.pub_clock))
 
     def _exit(self, a: ls.Exit):
         self._linger_timer.cancel()

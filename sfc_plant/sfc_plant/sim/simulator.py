@@ -126,6 +126,8 @@ class Outlet:
 
 _SLUG_F = ("z", "m_liq", "m_solv", "v_liq", "v_real", "area", "decay", "c", "t", "cum",
            "mu0", "mu1", "mu2", "mu3")
+#: the per-slug fields of the state (get_state's ``slugs``), in order
+SLUG_FIELDS = _SLUG_F
 
 
 class Simulator:
