@@ -201,19 +201,23 @@ def test_ros2_launch_runs_the_closed_loop_bit_for_bit_as_sfc_run(ros2_cli, ros_d
     assert {k: mine[k] for k in same} == {k: theirs[k] for k in same}
 
 
-# --- launch_ros respawn: the MPC killed under ros2 launch comes back -------------------------------
-def test_ros2_launch_respawns_a_killed_mpc_and_the_run_ends_cleanly(ros2_cli, ros_domain, tmp_path):
-    """SIGKILL of the MPC once it is ready: launch_ros respawns it after the restart policy's delay
-    (sfc_contract.graph.RESTART_POLICIES, in the short-lease DDS profile, so the plant never sees
-    two controllers), the new one rejoins, the plant runs to its last step, and the launch ends
-    with exit 0 and every other node's clean exit; the bag has every step."""
+# --- launch_ros respawn: the MPC or the estimator killed under ros2 launch comes back ----------------
+@pytest.mark.parametrize("exe,ready", [
+    ("mpc_node", "mpc ready"),
+    pytest.param("estimator_node", "estimator ready", marks=pytest.mark.slow),   # the same path, 70 s
+])
+def test_ros2_launch_respawns_a_killed_node_and_the_run_ends_cleanly(ros2_cli, ros_domain, tmp_path, exe, ready):
+    """SIGKILL of the MPC (or the estimator) once it is ready: launch_ros respawns it after the
+    restart policy's delay (sfc_contract.graph.RESTART_POLICIES, in the short-lease DDS profile, so
+    the plant never sees two controllers), the new one rejoins, the plant runs to its last step,
+    and the launch ends with exit 0 and every other node's clean exit; the bag has every step."""
     from sfc_experiments.completeness import check_bag
 
     launch = Launch(ros2_cli, ros_domain, tmp_path / "launch.log", scenario=scenario_file(tmp_path, SWITCH_AFTER),
                     model_kind="nn", output_dir=tmp_path / "bag", seed=3, max_steps=STEPS)
     try:
-        assert launch.wait_for("mpc ready", budget_s=300), launch.output()[-4000:]
-        pid = int(re.search(r"\[mpc_node-\d+\]: process started with pid \[(\d+)\]", launch.output()).group(1))
+        assert launch.wait_for(ready, budget_s=300), launch.output()[-4000:]
+        pid = int(re.search(rf"\[{exe}-\d+\]: process started with pid \[(\d+)\]", launch.output()).group(1))
         os.kill(pid, signal.SIGKILL)
         rc = launch.wait(budget_s=600)
     finally:
@@ -221,12 +225,12 @@ def test_ros2_launch_respawns_a_killed_mpc_and_the_run_ends_cleanly(ros2_cli, ro
             launch.kill()
     out = launch.output()
     assert rc == 0, out[-4000:]
-    assert re.search(rf"\[mpc_node-\d+\]: process has died \[pid {pid}, exit code -9", out), out[-4000:]
-    starts = re.findall(r"\[mpc_node-\d+\]: process started with pid \[(\d+)\]", out)
+    assert re.search(rf"\[{exe}-\d+\]: process has died \[pid {pid}, exit code -9", out), out[-4000:]
+    starts = re.findall(rf"\[{exe}-\d+\]: process started with pid \[(\d+)\]", out)
     assert len(starts) == 2 and int(starts[0]) == pid, starts
-    assert out.count("mpc ready") == 2
+    assert out.count(ready) == 2
     codes = launch.node_exit_codes()
-    assert all(codes.get(exe) == 0 for exe in GRAPH if exe != "mpc_node"), codes
+    assert all(codes.get(other) == 0 for other in GRAPH if other != exe), codes
     assert "ALARM" not in out and "Traceback" not in out, out[-4000:]
     from sfc_contract.scenario import load_scenario
 

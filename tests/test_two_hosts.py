@@ -184,7 +184,11 @@ def test_lockstep_loop_across_the_link_each_node_in_its_namespace(ros_domain, di
             while os.path.basename(os.readlink(f"/proc/{node.pid}/exe")) == "ip" and time.monotonic() < deadline:
                 time.sleep(0.05)
             assert os.stat(f"/proc/{node.pid}/ns/net").st_ino == wanted
-            environ = open(f"/proc/{node.pid}/environ", "rb").read().split(b"\0")
+            # the exec's new image shows in exe before its environment is set up: read until it is
+            environ = [b""]
+            while environ == [b""] and time.monotonic() < deadline:
+                environ = open(f"/proc/{node.pid}/environ", "rb").read().split(b"\0")
+                time.sleep(0.02)
             assert b"FASTDDS_BUILTIN_TRANSPORTS=UDPv4" in environ
             assert (b"ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET" in environ if discovery == "subnet" else
                     b"ROS_STATIC_PEERS=" + two_hosts.ADDRESSES["a" if side == "b" else "b"].encode() in environ)

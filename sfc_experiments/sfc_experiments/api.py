@@ -379,6 +379,16 @@ def _run_graph_nodes(request: RunRequest, scenario: Scenario, out: str, log_dir:
     # its end waits for its outlet's readers (a restarted recorder taking the plant's history)
     spec = spec.with_parameters("plant", checkpoint_file=os.path.join(log_dir, PLANT_CHECKPOINT),
                                 exit_wait_for_readers_s=PLANT_EXIT_WAIT_S)
+    if request.network is None and any(f.action == "kill_node" for f in request.faults):
+        # the step watcher of --kill (sfc_experiments.steps) is one more outlet reader the plant's
+        # start-up waits for by name: a watcher that came up late would see the run's steps late
+        from .steps import WATCH_NODE
+
+        gate = spec.node("plant").parameters
+        spec = spec.with_parameters(
+            "plant", startup_min_outlet_subscribers=int(gate["startup_min_outlet_subscribers"]) + 1,
+            startup_outlet_subscriber_nodes=",".join(
+                n for n in (gate["startup_outlet_subscriber_nodes"], WATCH_NODE) if n))
     solver = requested_solver(spec)
     from .faults import LocalFaults
 

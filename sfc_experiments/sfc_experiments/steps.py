@@ -3,9 +3,10 @@
 A watcher process (the node ``sfc_fault_watch``) subscribes to ``/sfc/plant/outlet`` and prints
 ``STEP k`` for each sample; :class:`StepWatch` reads those lines in a thread and calls
 ``on_step(k)`` as each new step comes, so that a fault scheduled at a plant step falls due within
-milliseconds of the sample, not at the run's next poll. The plant's start-up does not wait for the
-watcher (it waits for its named subscribers only); a sample the watcher missed is made up by the
-next one (a fault falls due at the first step seen at or after its own).
+milliseconds of the sample, not at the run's next poll. ``sfc run --kill`` names the watcher among
+the outlet readers the plant's start-up waits for (sfc_experiments.api), so that it sees every
+step; a sample the watcher missed is made up by the next one (a fault falls due at the first step
+seen at or after its own).
 
 Used by the local faults of ``sfc run --kill ROLE:STEP`` (:mod:`sfc_experiments.faults`) and, in
 host A's network namespace (``prefix``), by ``sfc run --two-hosts`` (sfc_cli.two_hosts_run).
