@@ -95,6 +95,7 @@ class MpcNode(Node):
         # fallback (the step and stamp are the plant's feed's, never a refused sample's)
         self._waiting = None            # (step, stamp, steady time) of the newest authenticated feed
         self._answered_step = -1        # the highest step answered (a state or a fallback)
+        self._solved_once = False       # the first solve of this process (a cold start) is logged
         self._answered_step_was_fallback = False
         self._refused_at_answer = 0     # refused states (alarm categories) when it was answered
         self._missing_timer = self.create_timer(0.1, self._check_missing, clock=self.auth.steady_clock)
@@ -192,6 +193,11 @@ class MpcNode(Node):
         self.pub_diag.publish(self.auth.sign(la.MPC_DIAGNOSTICS, dm))
         if ans.warning:
             self.get_logger().warn(ans.warning)
+        if not self._solved_once and ans.source != "fallback" and dm.solver_used:
+            # the process's first solve has no previous plan to start from (a restart's cost)
+            self._solved_once = True
+            self.get_logger().info(f"step {ans.step}: first solve of this process, a cold start "
+                                   f"({dm.solver_used}, {dm.iterations} iterations, {1e3 * dm.solve_time_s:.1f} ms)")
 
 
 def _sim_time_given(argv) -> bool:
