@@ -26,6 +26,9 @@ state, interleaved with the plant's steps (200 steps, quick: 60):
 ``checkpoint_ms_per_step``           median wall ms of one checkpoint write
 ``plant_step_ms``                    median wall ms of one plant step (one 50 s sample simulated)
 ``checkpoint_share_of_step``         median over the steps of checkpoint / step (target <= 0.05)
+``loop_step_ms``                     wall ms per lockstep step of the uninterrupted CQR runs (the
+                                     plant's throughput line: simulate, publish, estimate, solve)
+``checkpoint_share_of_loop_step``    checkpoint_ms_per_step / loop_step_ms
 
 ``kill_matrix`` is the same matrix for the slow test (tests/test_restarts.py), on any model.
 """
@@ -124,10 +127,24 @@ def _differing(a: dict, b: dict) -> int:
     return sum(a.get(k) != b.get(k) for k in set(a) | set(b))
 
 
+def loop_step_ms(logs: str) -> Optional[float]:
+    """Wall ms per step from the plant's throughput line ('N steps in X s wall') in a run's logs."""
+    import os
+    import re
+
+    try:
+        text = open(os.path.join(logs, "plant.log"), encoding="utf-8", errors="replace").read()
+    except OSError:
+        return None
+    found = re.findall(r"throughput: (\d+) steps in ([0-9.]+) s wall", text)
+    return 1e3 * float(found[-1][1]) / int(found[-1][0]) if found and int(found[-1][0]) else None
+
+
 def kill_matrix(model: str = "cqr", steps: int = 40, seeds: Sequence[int] = (1, 2),
                 roles: Sequence[str] = ROLES, points: Sequence[str] = POINTS, tmp: str = "",
-                progress=None) -> list:
-    """The matrix's runs (:class:`KillCase`), each against the uninterrupted run of its seed."""
+                progress=None, loop_steps: Optional[list] = None) -> list:
+    """The matrix's runs (:class:`KillCase`), each against the uninterrupted run of its seed
+    (``loop_steps``, if given, gets each uninterrupted run's wall ms per step)."""
     cases = []
     with tempfile.TemporaryDirectory(prefix="sfc_kill_matrix_", dir=tmp or None) as d:
         for seed in seeds:
@@ -135,6 +152,8 @@ def kill_matrix(model: str = "cqr", steps: int = 40, seeds: Sequence[int] = (1, 
             if not base.verdict.accepted:
                 raise RuntimeError(f"the uninterrupted run (seed {seed}) was rejected: {base.verdict.reason}")
             ref = by_step(base.bag)
+            if loop_steps is not None:
+                loop_steps.append(loop_step_ms(base.logs))
             max_steps = base.scenario.max_steps
             for role in roles:
                 for point in points:
@@ -173,10 +192,17 @@ def figures(cases: Sequence[KillCase]) -> list:
 
 
 def run(quick: bool = False) -> list:
+    loop = []
     cases = kill_matrix("cqr", steps=20 if quick else 40, seeds=(1,) if quick else (1, 2),
-                        points=("mid-run",) if quick else POINTS,
+                        points=("mid-run",) if quick else POINTS, loop_steps=loop,
                         progress=lambda c: print(f"  kill matrix: {c.line()}", flush=True))
-    return figures(cases) + checkpoint_cost(60 if quick else 200)
+    ck = checkpoint_cost(60 if quick else 200)
+    loop = [x for x in loop if x]
+    extra = []
+    if loop:
+        per_step = statistics.median(loop)
+        extra = [("loop_step_ms", per_step, "ms"), ("checkpoint_share_of_loop_step", ck[0][1] / per_step, "ratio")]
+    return figures(cases) + ck + extra
 
 
 def checkpoint_cost(steps: int) -> list:
