@@ -15,9 +15,7 @@ from sfc_plant.config import PlantNodeConfig, build_runner, resume_runner
 
 SEED = 4
 FLOWS = [(20 * ML, 20 * ML, 600 * ML), (30 * ML, 15 * ML, 900 * ML), (25 * ML, 18 * ML, 700 * ML)]
-STEPS = 12
-KILL_AFTER = 6
-MISSED = {3, 9}          # steps the controller does not answer (lockstep misses: held)
+MISSED = {3, 9, 27}      # steps the controller does not answer (lockstep misses: held)
 
 
 class FakeClock:
@@ -80,7 +78,14 @@ def sample_record(a):
     return (a.step, a.t_s, a.y.tolist(), a.particle_count, a.psd_counts.tolist(), a.feed)
 
 
-def test_a_resumed_plant_publishes_what_the_uninterrupted_one_does(steady_file, keys, tmp_path):
+@pytest.mark.parametrize("kill_after,cut_snapshot", [
+    (6, False),          # the first snapshot (step 0) and 6 step records replayed
+    (30, False),         # the second snapshot (step 25) and 5 records
+    (30, True),          # the second snapshot's write cut off: the first one and 30 records
+])
+def test_a_resumed_plant_publishes_what_the_uninterrupted_one_does(steady_file, keys, tmp_path, kill_after,
+                                                                   cut_snapshot):
+    KILL_AFTER, STEPS = kill_after, kill_after + 6
     # the uninterrupted run
     cfg = config(steady_file, keys, tmp_path / "a.ckpt")
     clock = FakeClock()
@@ -98,6 +103,12 @@ def test_a_resumed_plant_publishes_what_the_uninterrupted_one_does(steady_file, 
     mpc_b = signer(keys)
     got = [x for x in b.on_startup_tick(0, 0) if isinstance(x, ls.PublishSample)]
     drive(b, clock_b, mpc_b, KILL_AFTER, got)
+    assert b.checkpointer.snapshots == 1 + KILL_AFTER // ck.SNAPSHOT_EVERY
+    assert b.checkpointer.records == KILL_AFTER + 1
+    if cut_snapshot:     # the kill came while the newest snapshot was written: its slot is empty
+        f = b.checkpointer.file
+        newest = max((0, 1), key=lambda i: ck._SLOT.unpack_from(f._mm, f._slot_offset(i))[0])
+        ck._SLOT.pack_into(f._mm, f._slot_offset(newest), 0, 0)
     b.checkpointer.close()
     spent = dict(b.verifier.last_sequence)
     del b
@@ -125,7 +136,8 @@ def test_a_resumed_plant_publishes_what_the_uninterrupted_one_does(steady_file, 
     drive(c, clock_b, mpc_b, STEPS, resumed)
 
     assert [sample_record(x) for x in resumed] == [sample_record(x) for x in ref]
-    assert (c.misses, c.accepted) == (a.misses, a.accepted) == (len(MISSED), STEPS - len(MISSED))
+    missed = len([k for k in MISSED if k < STEPS])
+    assert (c.misses, c.accepted) == (a.misses, a.accepted) == (missed, STEPS - missed)
     assert c.runner.sim.get_state()["rng"] == a.runner.sim.get_state()["rng"]
 
 

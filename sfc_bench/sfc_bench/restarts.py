@@ -23,9 +23,12 @@ of its seed. Per role, over its runs:
 And the plant's checkpoint (sfc_plant.checkpoint), in one process on the default scenario's steady
 state, interleaved with the plant's steps (200 steps, quick: 60):
 
-``checkpoint_ms_per_step``           median wall ms of one checkpoint write
-``plant_step_ms``                    median wall ms of one plant step (one 50 s sample simulated)
-``checkpoint_share_of_step``         median over the steps of checkpoint / step (target <= 0.05)
+``checkpoint_ms_per_step``           mean wall ms of the checkpoint per step: a step record each
+                                     step, a snapshot of the whole state every 25 (amortised)
+``checkpoint_snapshot_ms``           median wall ms of one snapshot
+``checkpoint_record_ms``             median wall ms of one step record
+``plant_step_ms``                    mean wall ms of one plant step (one 50 s sample simulated)
+``checkpoint_share_of_step``         checkpoint_ms_per_step / plant_step_ms (target <= 0.05)
 ``loop_step_ms``                     wall ms per lockstep step of the uninterrupted CQR runs (the
                                      plant's throughput line: simulate, publish, estimate, solve)
 ``checkpoint_share_of_loop_step``    checkpoint_ms_per_step / loop_step_ms
@@ -201,7 +204,8 @@ def run(quick: bool = False) -> list:
     extra = []
     if loop:
         per_step = statistics.median(loop)
-        extra = [("loop_step_ms", per_step, "ms"), ("checkpoint_share_of_loop_step", ck[0][1] / per_step, "ratio")]
+        extra = [("loop_step_ms", per_step, "ms"),
+                 ("checkpoint_share_of_loop_step", ck[0][1] / per_step, "ratio")]
     return figures(cases) + ck + extra
 
 
@@ -213,7 +217,7 @@ def checkpoint_cost(steps: int) -> list:
 
     from sfc_contract.scenario import DEFAULT_SCENARIO, load_scenario
     from sfc_plant import lockstep as ls
-    from sfc_plant.checkpoint import PlantCheckpointer
+    from sfc_plant.checkpoint import SNAPSHOT_EVERY, PlantCheckpointer
     from sfc_plant.config import PlantNodeConfig, build_runner
 
     plant = load_scenario(DEFAULT_SCENARIO).plant_parameters()
@@ -221,7 +225,6 @@ def checkpoint_cost(steps: int) -> list:
         cfg = PlantNodeConfig(**dict(plant, checkpoint_file=f"{tmp}/plant.checkpoint"))
         loop = ls.PlantLoop(cfg, build_runner(cfg))
         ck = PlantCheckpointer(cfg.checkpoint_file)
-        ck(loop)                                    # first touch of the mapping
         step_s, ck_s = [], []
         for _ in range(steps):
             w0 = time.perf_counter()
@@ -233,9 +236,12 @@ def checkpoint_cost(steps: int) -> list:
             ck_s.append(w2 - w1)
         ck.close()
     step_s, ck_s = np.array(step_s), np.array(ck_s)
-    return [("checkpoint_ms_per_step", float(1e3 * np.median(ck_s)), "ms"),
-            ("plant_step_ms", float(1e3 * np.median(step_s)), "ms"),
-            ("checkpoint_share_of_step", float(np.median(ck_s / step_s)), "ratio")]
+    snap = ck_s[::SNAPSHOT_EVERY]           # the first call and every SNAPSHOT_EVERY-th: a snapshot
+    return [("checkpoint_ms_per_step", float(1e3 * ck_s.mean()), "ms"),
+            ("checkpoint_snapshot_ms", float(1e3 * np.median(snap)), "ms"),
+            ("checkpoint_record_ms", float(1e3 * np.median(np.delete(ck_s, np.s_[::SNAPSHOT_EVERY]))), "ms"),
+            ("plant_step_ms", float(1e3 * step_s.mean()), "ms"),
+            ("checkpoint_share_of_step", float(ck_s.mean() / step_s.mean()), "ratio")]
 
 
 if __name__ == "__main__":

@@ -9,18 +9,27 @@ noise generator) and the loop's counters and command-authority state (misses, he
 last accepted step, the last sequence number accepted from each signer, so that no old setpoint
 can be replayed to the new plant).
 
-The file (:class:`CheckpointFile`) is a header and two slots, memory-mapped. A write goes to the
-slot that does not hold the newest checkpoint: it marks the slot empty, copies the payload in and
-then writes the slot's sequence number. Stores to a shared mapping reach the page cache in program
-order, so a process killed at any point leaves either the new checkpoint or the previous one whole;
-the reader takes the slot with the highest sequence number. A write costs one copy of the state
-(about 0.5 MB at the shipped parameters), no system call: a few per cent of a plant step
-(``sfc bench restarts``: ``checkpoint_ms_per_step``). It survives the death of the plant's process,
+How: a snapshot of the whole state every SNAPSHOT_EVERY steps, and at every step a small record
+in a step log (the setpoint that step applied, the loop's counters). The simulator is
+deterministic for a seed and its inputs, so a resume restores the newest snapshot and replays the
+records after it through the same code (:func:`resume_state`): bit for bit the state the killed
+plant had, for the cost of a record per step (a snapshot copies about 0.5 MB of particles; it
+would cost some 15 % of a plant step if taken at each). ``sfc bench --only '*restarts*'``:
+``checkpoint_ms_per_step`` (amortised), ``checkpoint_share_of_step``.
+
+The file (:class:`CheckpointFile`) is memory-mapped: a header, the step log (LOG_RECORDS records,
+a step's at its number modulo LOG_RECORDS) and two snapshot slots. A snapshot goes to the slot that
+does not hold the newest: it marks the slot empty, copies the state in and then writes the slot's
+sequence number; a record likewise marks itself empty, is copied and then gets its step. Stores to
+a shared mapping reach the page cache in program order, so a process killed at any point leaves the
+previous snapshot or record whole, and the record of a step is written before its snapshot (a
+snapshot cut off leaves the older one and every record since, which the log holds: twice
+SNAPSHOT_EVERY and more). No system call per step. It survives the death of the plant's process,
 which is what it is for; it is not synced to the disk at each step, so it does not survive the
 machine's (a restart of the host starts a new run).
 
-A payload larger than the slots (more particles than ever before) grows the file: a new one with
-slots twice the size is written beside it and renamed over it, atomically too.
+A snapshot larger than the slots (more particles than ever before) grows the file: a new one with
+slots twice the size (and the step log) is written beside it and renamed over it, atomically too.
 """
 from __future__ import annotations
 
@@ -46,6 +55,13 @@ SLOT_HEAD_BYTES = 64
 #: payload head: lengths of the meta JSON and of the array table JSON [bytes]
 _PAYLOAD_HEAD = struct.Struct("<QQ")
 MIN_SLOT_BYTES = 1 << 20
+#: the step log between two snapshots: records of what each step applied and the loop's counters
+LOG_RECORDS = 64
+LOG_RECORD_BYTES = 4096
+_RECORD = struct.Struct("<QQ")       # step + 1 (0 = empty or being written), payload length
+LOG_BYTES = LOG_RECORDS * LOG_RECORD_BYTES
+#: a full snapshot every this many steps (the log holds twice as many and more)
+SNAPSHOT_EVERY = 25
 #: checkpoint format of the plant (bumped when its meta changes)
 PLANT_CHECKPOINT_VERSION = 1
 
@@ -116,7 +132,7 @@ class CheckpointFile:
         finally:
             os.close(fd)
         magic, slot_bytes = _HEADER.unpack_from(mm, 0)
-        if magic != MAGIC or size != HEADER_BYTES + 2 * (SLOT_HEAD_BYTES + slot_bytes):
+        if magic != MAGIC or size != HEADER_BYTES + LOG_BYTES + 2 * (SLOT_HEAD_BYTES + slot_bytes):
             mm.close()
             raise CheckpointError(f"checkpoint {self.path}: not an sfc plant checkpoint")
         self._mm, self._buf, self.slot_bytes = mm, np.frombuffer(mm, dtype=np.uint8), slot_bytes
@@ -126,7 +142,7 @@ class CheckpointFile:
         """A new file of this slot size, holding ``payload`` (doc, table, length, arrays) in slot 0
         when given, renamed over ``path`` (atomic), and mapped."""
         tmp = f"{self.path}.new"
-        size = HEADER_BYTES + 2 * (SLOT_HEAD_BYTES + slot_bytes)
+        size = HEADER_BYTES + LOG_BYTES + 2 * (SLOT_HEAD_BYTES + slot_bytes)
         with open(tmp, "wb") as fh:
             fh.truncate(size)
         fd = os.open(tmp, os.O_RDWR)
@@ -135,6 +151,8 @@ class CheckpointFile:
         finally:
             os.close(fd)
         _HEADER.pack_into(mm, 0, MAGIC, slot_bytes)
+        if self._mm is not None:             # grown: the step log goes with it
+            mm[HEADER_BYTES:HEADER_BYTES + LOG_BYTES] = self._mm[HEADER_BYTES:HEADER_BYTES + LOG_BYTES]
         old, self._mm, self._buf, self.slot_bytes = self._mm, mm, np.frombuffer(mm, dtype=np.uint8), slot_bytes
         if payload is not None:
             self._fill(0, *payload)
@@ -143,7 +161,19 @@ class CheckpointFile:
             old.close()
 
     def _slot_offset(self, i: int) -> int:
-        return HEADER_BYTES + i * (SLOT_HEAD_BYTES + self.slot_bytes)
+        return HEADER_BYTES + LOG_BYTES + i * (SLOT_HEAD_BYTES + self.slot_bytes)
+
+    def append(self, step: int, doc: bytes) -> bool:
+        """One step's record into the log (its place: ``step`` modulo LOG_RECORDS); False when it
+        does not fit a record (the caller writes a snapshot instead)."""
+        if len(doc) > LOG_RECORD_BYTES - _RECORD.size:
+            return False
+        base = HEADER_BYTES + (int(step) % LOG_RECORDS) * LOG_RECORD_BYTES
+        mm = self._mm
+        _RECORD.pack_into(mm, base, 0, 0)
+        mm[base + _RECORD.size:base + _RECORD.size + len(doc)] = doc
+        _RECORD.pack_into(mm, base, int(step) + 1, len(doc))      # the last store: the record is whole
+        return True
 
     def _fill(self, slot: int, doc: bytes, tab: bytes, start: int, length: int,
               arrays: Mapping[str, np.ndarray]) -> None:
@@ -195,7 +225,7 @@ def read_checkpoint(path: str) -> Tuple[dict, Dict[str, np.ndarray]]:
         raise CheckpointError(f"checkpoint {path}: not an sfc plant checkpoint (magic {magic!r})")
     slots = []
     for i in (0, 1):
-        base = HEADER_BYTES + i * (SLOT_HEAD_BYTES + slot_bytes)
+        base = HEADER_BYTES + LOG_BYTES + i * (SLOT_HEAD_BYTES + slot_bytes)
         if base + SLOT_HEAD_BYTES > len(data):
             continue
         seq, length = _SLOT.unpack_from(data, base)
@@ -219,6 +249,26 @@ def read_checkpoint(path: str) -> Tuple[dict, Dict[str, np.ndarray]]:
     raise CheckpointError(f"checkpoint {path}: no whole checkpoint in it")
 
 
+def read_log(path: str) -> Dict[int, dict]:
+    """Step -> its whole record in the step log of ``path`` ({} when there is none)."""
+    with open(path, "rb") as fh:
+        fh.seek(HEADER_BYTES)
+        data = fh.read(LOG_BYTES)
+    out = {}
+    for i in range(len(data) // LOG_RECORD_BYTES):
+        base = i * LOG_RECORD_BYTES
+        step_plus, n = _RECORD.unpack_from(data, base)
+        if not step_plus or n > LOG_RECORD_BYTES - _RECORD.size:
+            continue
+        try:
+            doc = json.loads(data[base + _RECORD.size:base + _RECORD.size + n])
+        except ValueError:
+            continue
+        if isinstance(doc, dict) and doc.get("step") == step_plus - 1:
+            out[step_plus - 1] = doc
+    return out
+
+
 # --------------------------------------------------------------------------------- the plant
 def plant_state(loop) -> Tuple[dict, Dict[str, np.ndarray]]:
     """(meta, arrays) of a :class:`sfc_plant.lockstep.PlantLoop` at its current step: the
@@ -231,12 +281,22 @@ def plant_state(loop) -> Tuple[dict, Dict[str, np.ndarray]]:
     arrays["particles"] = Gather(st["particle_segments"])
     # the slug fields as one block (one copy, one table entry, instead of one per field)
     arrays["slugs"] = np.stack([arrays.pop("slug_" + f) for f in SLUG_FIELDS])
-    a = loop.authority
     meta = {
         "format": "sfc-plant-checkpoint", "version": PLANT_CHECKPOINT_VERSION,
         "sim": sim_meta,
         "runner": {"step": int(r.step), "t0": float(r.t0), "sample_time_s": r.sample_time_s,
                    "applied": _flows_dict(r.applied), "noise_rng": r._noise_rng.bit_generator.state},
+        **loop_counters(loop),
+    }
+    arrays["runner_y"] = np.asarray(r.y, dtype=float)
+    return meta, arrays
+
+
+def loop_counters(loop) -> dict:
+    """The loop's counters and command-authority state (JSON-able): a snapshot's and each step
+    record's."""
+    a = loop.authority
+    return {
         "loop": {"misses": loop.misses, "held_steps": loop.held_steps,
                  "last_accepted_step": loop.last_accepted_step,
                  "last_clock_s": loop.last_clock_s if math.isfinite(loop.last_clock_s) else None,
@@ -246,8 +306,6 @@ def plant_state(loop) -> Tuple[dict, Dict[str, np.ndarray]]:
                       "refusals": dict(a.refusals),
                       "last_sequence": {} if a.verifier is None else dict(a.verifier.last_sequence)},
     }
-    arrays["runner_y"] = np.asarray(r.y, dtype=float)
-    return meta, arrays
 
 
 def _flows_dict(f) -> dict:
@@ -256,16 +314,37 @@ def _flows_dict(f) -> dict:
 
 
 class PlantCheckpointer:
-    """The loop's ``checkpointer``: saves the plant's state to one :class:`CheckpointFile`. The
-    model parameters, the same at every step, are encoded once."""
+    """The loop's ``checkpointer``: saves the plant's state at each step to one
+    :class:`CheckpointFile`: a snapshot of the whole state every SNAPSHOT_EVERY steps (and at the
+    first call), and at the steps between, one record in the step log: the setpoint the step
+    applied and the loop's counters. A resume restores the newest snapshot and replays the
+    records after it through the same deterministic simulator (:func:`resume_state`): the state at
+    each step, for a small record's cost. The model parameters, the same at every step, are
+    encoded once."""
 
     def __init__(self, path: str, resume: bool = False):
         self.file = CheckpointFile(path, fresh=not resume)
         self.path = self.file.path
         self._params = None
         self._params_json = b""
+        self._snapshot_step: Optional[int] = None
+        self.snapshots = 0
+        self.records = 0
 
     def __call__(self, loop) -> None:
+        k = int(loop.runner.step)
+        # the record first: a snapshot cut off by a kill leaves the older one and every record
+        rec = {"step": k, "applied": _flows_dict(loop.runner.applied), **loop_counters(loop)}
+        fits = self.file.append(k, json.dumps(rec, allow_nan=False, separators=(",", ":")).encode())
+        self.records += fits
+        last = self._snapshot_step
+        if fits and last is not None and last <= k < last + SNAPSHOT_EVERY:
+            return
+        self._snapshot(loop)
+        self._snapshot_step = k
+        self.snapshots += 1
+
+    def _snapshot(self, loop) -> None:
         meta, arrays = plant_state(loop)
         params = meta["sim"].pop("params")
         if params != self._params:
@@ -292,6 +371,28 @@ def read_plant_checkpoint(path: str) -> Tuple[dict, Dict[str, np.ndarray]]:
     except (KeyError, TypeError):
         raise CheckpointError(f"checkpoint {path}: incomplete plant checkpoint (no model parameters)") from None
     return meta, arrays
+
+
+def resume_state(path: str, feed, schedule, noise_std):
+    """(runner, counters) a restarted plant resumes with: the newest snapshot in ``path``, then
+    every step record after it in order, each step's applied setpoint replayed through the
+    runner; ``counters`` (:func:`loop_counters`) of the last step reached, for
+    :func:`restore_loop`. CheckpointError naming the file when it holds no snapshot."""
+    from sfc_plant.plant_core import Flows
+
+    meta, arrays = read_plant_checkpoint(path)
+    runner = restore_runner(meta, arrays, feed, schedule, noise_std, path)
+    counters = {"loop": meta["loop"], "authority": meta["authority"]}
+    log = read_log(path)
+    while runner.step + 1 in log:
+        rec = log[runner.step + 1]
+        try:
+            flows = Flows(**rec["applied"])
+            runner.advance(flows)
+            counters = {"loop": rec["loop"], "authority": rec["authority"]}
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CheckpointError(f"checkpoint {path}: step record {runner.step + 1} unreadable ({exc})") from None
+    return runner, counters
 
 
 def restore_runner(meta: dict, arrays: Mapping[str, np.ndarray], feed, schedule, noise_std, source: str):

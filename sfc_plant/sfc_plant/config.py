@@ -232,21 +232,21 @@ def build_verifier(config: PlantNodeConfig, log: Callable[[str, str], None] = _n
 
 
 def resume_runner(config: PlantNodeConfig, log: Callable[[str, str], None] = _no_log):
-    """(runner, checkpoint meta) of the newest checkpoint in ``config.checkpoint_file``, or None
-    when there is none yet (the plant died before its first step). Raises
+    """(runner, loop counters) of the checkpoint in ``config.checkpoint_file`` (its newest snapshot
+    and the step records after it replayed: sfc_plant.checkpoint.resume_state), or None when there
+    is none yet (the plant died before its first step). Raises
     sfc_plant.checkpoint.CheckpointError (a ValueError) naming a file that holds no checkpoint."""
     import os
 
-    from sfc_plant.checkpoint import read_plant_checkpoint, restore_runner
+    from sfc_plant.checkpoint import resume_state
 
     path = config.checkpoint_file
     if not path or not os.path.exists(path):
         return None
-    meta, arrays = read_plant_checkpoint(path)
     schedule = FeedSchedule(config.w_cryst, config.feed_schedule_times_s, config.feed_schedule_w_cryst)
-    runner = restore_runner(meta, arrays, config.feed, schedule, config.measurement_noise_std, path)
+    runner, counters = resume_state(path, config.feed, schedule, config.measurement_noise_std)
     log("info", f"checkpoint {path}: step {runner.step} at t={runner.t_s:.1f} s")
-    return runner, meta
+    return runner, counters
 
 
 def build_runner(config: PlantNodeConfig, log: Callable[[str, str], None] = _no_log) -> PlantRunner:
