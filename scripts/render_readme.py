@@ -94,6 +94,15 @@ TABLES = {
         ("`mpc_speedup_vs_dompc_bll` / `mpc_dompc_solve_ms_median_bll` / `mpc_dompc_same_optimum_share_bll`",
          ("mpc_speedup_vs_dompc_bll", "mpc_dompc_solve_ms_median_bll", "mpc_dompc_same_optimum_share_bll"),
          "≥ 100× (aim 300)"),
+        *((f"`restart_held_steps_{r}` / `restart_samples_lost_{r}` / `restart_wall_s_{r}` / "
+           f"`restart_accepted_{r}` ({r} SIGKILLed at start-up, mid-run, the last steps; 2 seeds; docs/faults.md)",
+           (f"restart_held_steps_{r}", f"restart_samples_lost_{r}", f"restart_wall_s_{r}", f"restart_accepted_{r}"),
+           "≤ 2 / 0 / – / 1" if r == "mpc" else "0 / 0 / – / 1")
+          for r in ("mpc", "estimator", "plant", "recorder", "bridge")),
+        ("`restart_outlets_differing_plant` (outlets that differ from the same run uninterrupted)",
+         ("restart_outlets_differing_plant",), "0"),
+        ("`checkpoint_ms_per_step` / `plant_step_ms` / `checkpoint_share_of_step` (the plant's checkpoint)",
+         ("checkpoint_ms_per_step", "plant_step_ms", "checkpoint_share_of_step"), "share ≤ 0.05"),
     ),
     "suite": (
         ("`make_test_s` (the default suite, `make test`, as `.ci/run` runs it on a clean clone)",
