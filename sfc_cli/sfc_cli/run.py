@@ -135,8 +135,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     two_hosts_run.add_arguments(parser)
     parser.add_argument("--kill", action="append", default=None, metavar="ROLE:STEP",
                         help="fault: SIGKILL the node of ROLE (plant, estimator, mpc, recorder, ...) when the plant "
-                             "publishes step STEP; the MPC and the estimator are restarted, the run goes on and its "
-                             "verdict names the restart (repeatable)")
+                             "publishes step STEP; every role is restarted by its policy (the plant from its "
+                             "checkpoint, the recorder into the same bag), the run goes on and its verdict names "
+                             "the restart (repeatable)")
     parser.add_argument("--quiet", action="store_true")
 
 
