@@ -269,8 +269,10 @@ class BagWriter:
         os.replace(target, self.path)
         self._fh.path = self.path
         kept = old.problem or "complete"
-        runs = int(self.custom_data.get("sfc_recorder_restarts", (old.metadata or {}).get(
-            "custom_data", {}).get("sfc_recorder_restarts", "0"))) + 1
+        before = (old.metadata or {}).get("custom_data") or {}
+        # the earlier restarts' lines stay (the new recorder's own custom data has none)
+        self.custom_data.update({k: str(v) for k, v in before.items() if k.startswith("sfc_recorder_restart")})
+        runs = int(self.custom_data.get("sfc_recorder_restarts", "0")) + 1
         self.custom_data["sfc_recorder_restarts"] = str(runs)
         self.custom_data[f"sfc_recorder_restart_{runs}"] = (
             f"continued by a restarted recorder: {self.continued_from} messages kept from the killed "
