@@ -7,6 +7,7 @@ skipped; a checkpoint whose write was cut off leaves the one before it; a bad fi
 one line."""
 import numpy as np
 import pytest
+from test_plant_lockstep import FakeClock
 
 from sfc_contract.units import M3S_PER_ML_MIN as ML
 from sfc_plant import checkpoint as ck
@@ -16,14 +17,6 @@ from sfc_plant.config import PlantNodeConfig, build_runner, resume_runner
 SEED = 4
 FLOWS = [(20 * ML, 20 * ML, 600 * ML), (30 * ML, 15 * ML, 900 * ML), (25 * ML, 18 * ML, 700 * ML)]
 MISSED = {3, 9, 27}      # steps the controller does not answer (lockstep misses: held)
-
-
-class FakeClock:
-    def __init__(self, t=100.0):
-        self.t = t
-
-    def __call__(self):
-        return self.t
 
 
 @pytest.fixture(scope="module")
@@ -86,23 +79,19 @@ def sample_record(a):
 def test_a_resumed_plant_publishes_what_the_uninterrupted_one_does(steady_file, keys, tmp_path, kill_after,
                                                                    cut_snapshot):
     KILL_AFTER, STEPS = kill_after, kill_after + 6
-    # the uninterrupted run
-    cfg = config(steady_file, keys, tmp_path / "a.ckpt")
-    clock = FakeClock()
-    a = ls.PlantLoop(cfg, build_runner(cfg), clock=clock)
-    a.checkpointer = ck.PlantCheckpointer(cfg.checkpoint_file)
-    mpc = signer(keys)
-    ref = [x for x in a.on_startup_tick(0, 0) if isinstance(x, ls.PublishSample)]
-    drive(a, clock, mpc, STEPS, ref)
+    def run(name, until):
+        """A checkpointing plant loop driven to step ``until``: (cfg, loop, clock, signer, samples)."""
+        cfg = config(steady_file, keys, tmp_path / name)
+        clock = FakeClock()
+        loop = ls.PlantLoop(cfg, build_runner(cfg), clock=clock)
+        loop.checkpointer = ck.PlantCheckpointer(cfg.checkpoint_file)
+        mpc = signer(keys)
+        samples = [x for x in loop.on_startup_tick(0, 0) if isinstance(x, ls.PublishSample)]
+        drive(loop, clock, mpc, until, samples)
+        return cfg, loop, clock, mpc, samples
 
-    # the same run, its plant killed after publishing step KILL_AFTER
-    cfg_b = config(steady_file, keys, tmp_path / "b.ckpt")
-    clock_b = FakeClock()
-    b = ls.PlantLoop(cfg_b, build_runner(cfg_b), clock=clock_b)
-    b.checkpointer = ck.PlantCheckpointer(cfg_b.checkpoint_file)
-    mpc_b = signer(keys)
-    got = [x for x in b.on_startup_tick(0, 0) if isinstance(x, ls.PublishSample)]
-    drive(b, clock_b, mpc_b, KILL_AFTER, got)
+    _, a, _, _, ref = run("a.ckpt", STEPS)                             # the uninterrupted run
+    cfg_b, b, clock_b, mpc_b, got = run("b.ckpt", KILL_AFTER)         # killed after step KILL_AFTER
     assert b.checkpointer.snapshots == 1 + KILL_AFTER // ck.SNAPSHOT_EVERY
     assert b.checkpointer.records == KILL_AFTER + 1
     if cut_snapshot:     # the kill came while the newest snapshot was written: its slot is empty
