@@ -6,7 +6,7 @@
 sfc_mpc_node:
   ros__parameters:
     use_sim_time: true                      # the plant publishes /clock
-    # --- the node (MpcNodeConfig)
+    # --- the node (MpcNodeConfig, with the controller base's keys and waits: sfc_contract.controller)
     model_kind: cqr                         # surrogate: nn | cqr | bll
     model_path: ""                          # artifact JSON; empty: the shipped sfc_mpc_node/models/<model_kind>.json
     w_cryst_source: state                   # w_cryst of the NarxState (state) or of the latest /sfc/plant/feed (feed)
@@ -20,6 +20,7 @@ sfc_mpc_node:
     startup_min_setpoint_subscribers: 0     # subscribe the state once the setpoint has this many matched readers (sfc run: plant + listeners)
     startup_min_diagnostics_subscribers: 0  # and the diagnostics this many (sfc run: the listeners)
     startup_match_timeout_s: 30.0           # longest wall wait for them
+    compute_deadline_s: 0.0                 # the controller base's deadline per answer (0: none; the MPC's own is deadline_s)
     # --- horizon and scenario tree
     horizon: 20                             # prediction horizon N [samples of 50 s] (1 .. 200)
     robust_horizon: 1                       # 1: branch once (3 scenarios for cqr / bll); 0: no branching

@@ -6,7 +6,7 @@
 sfc_open_loop:
   ros__parameters:
     use_sim_time: true                      # the plant publishes /clock
-    # --- the node (OpenLoopNodeConfig)
+    # --- the node (OpenLoopNodeConfig, with the controller base's keys and waits: sfc_contract.controller)
     model_kind: nn                          # surrogate: nn | cqr | bll (the paper's open loop: nn)
     model_path: ""                          # artifact JSON; empty: the shipped sfc_mpc_node/models/<model_kind>.json
     w_cryst_source: state                   # w_cryst the plan holds: the NarxState's (state) or /sfc/plant/feed's (feed)
@@ -17,6 +17,11 @@ sfc_open_loop:
     authority_keyring_file: ""              # the estimator's and plant's keys (docs/authority.md); '' = unverified
     authority_estimator_id: sfc_estimator   # the only producer of the NARX state
     authority_plant_id: sfc_plant           # the only producer of the feed
+    state_wait_timeout_s: 8.0               # fallback for a step whose only states were forged (docs/authority.md)
+    startup_min_setpoint_subscribers: 0     # subscribe the state once the setpoint has this many matched readers
+    startup_min_diagnostics_subscribers: 0  # and the diagnostics this many
+    startup_match_timeout_s: 30.0           # longest wall wait for them
+    compute_deadline_s: 0.0                 # the controller base's deadline per answer (0: none; the plan's is plan_deadline_s)
     # --- horizon and scenario tree
     horizon: 20                             # not used here: the plan's horizon is plan_steps
     robust_horizon: 1                       # 1: branch once (3 scenarios for cqr / bll); 0: no branching

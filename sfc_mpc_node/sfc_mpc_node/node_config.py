@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 from sfc_contract import paths
 from sfc_contract.config import check_value, param, param_specs
+from sfc_contract.controller import ControllerNodeConfig
 from sfc_contract.narx import SAMPLE_TIME_S
 
 from .surrogate.artifact import KINDS
@@ -19,8 +20,10 @@ MAX_FORCE_FAILURE_CHARS = 240
 
 
 @dataclass
-class MpcNodeConfig:
-    """Which surrogate the node loads, where its w_cryst comes from, and the fault injection."""
+class MpcNodeConfig(ControllerNodeConfig):
+    """Which surrogate the node loads, where its w_cryst comes from, and the fault injection; the
+    keys, the readiness and the waits of every controller node come from
+    :class:`sfc_contract.controller.ControllerNodeConfig`."""
 
     model_kind: str = param("cqr", "surrogate kind", choices=KINDS)
     model_path: str = param("", "surrogate artifact JSON (empty: the shipped sfc_mpc_node/models/<model_kind>.json)")
@@ -30,31 +33,8 @@ class MpcNodeConfig:
                                  "must have been trained at it", lo=1.0, hi=3600.0)
     force_failure: str = param("", "fault injection, set at start (read-only at run time like every parameter): "
                                "non-empty = every solve is treated as failed with this reason")
-    authority_key_file: str = param(
-        "", "the deployment's command authority key file (hex, mode 0600; docs/authority.md): every "
-        "setpoint, fallbacks included, is signed with it under the node's name as controller_id. '' = "
-        "unsigned (development: a plant with authority on refuses them)")
 
-    authority_keyring_file: str = param(
-        "", "key ring (sfc_contract.loop_auth, mode 0600; docs/authority.md): its own key signs the "
-        "MPC diagnostics, the estimator's and the plant's keys verify the NARX state and the feed "
-        "before use. '' = unverified (development)")
-    authority_estimator_id: str = param("sfc_estimator", "the signer id of the only producer of the NARX state")
-    authority_plant_id: str = param("sfc_plant", "the signer id of the only producer of the feed")
-    startup_min_setpoint_subscribers: int = param(
-        0, "subscribe the NARX state only once the setpoint writer has this many matched readers (the "
-        "plant and the listeners: across a lossy link a late match loses the first setpoints; "
-        "sfc_ros.readiness). 0 = at once", lo=0, hi=1000)
-    startup_min_diagnostics_subscribers: int = param(
-        0, "and the diagnostics writer this many (the listeners). 0 = at once", lo=0, hi=1000)
-    startup_match_timeout_s: float = param(
-        30.0, "longest wall wait for the startup_min_* readers before subscribing anyway", lo=0.0, hi=3600.0)
-    state_wait_timeout_s: float = param(
-        8.0, "wall seconds after the plant's authenticated feed of a step without an authenticated NARX "
-        "state for it, while forged / replayed states were refused, before the step is answered with the "
-        "fallback (docs/authority.md); keep it below the plant's lockstep timeout", lo=0.1, hi=3600.0)
-
-    def __post_init__(self):
+    def check(self) -> None:
         problems = [p for p in (check_value(s, getattr(self, s.name)) for s in param_specs(type(self))) if p]
         if len(self.force_failure) > MAX_FORCE_FAILURE_CHARS:      # it is copied into every fallback report
             problems.append(f"force_failure of {len(self.force_failure)} characters (at most "

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 from sfc_contract import paths
 from sfc_contract.config import check_value, param, param_specs
+from sfc_contract.controller import ControllerNodeConfig
 from sfc_contract.narx import SAMPLE_TIME_S
 
 from .node_config import W_CRYST_SOURCES
@@ -20,8 +21,9 @@ MAX_PLAN_STEPS = 200
 
 
 @dataclass
-class OpenLoopNodeConfig:
-    """Which surrogate the open-loop planner uses, how long its plan is, where w_cryst comes from."""
+class OpenLoopNodeConfig(ControllerNodeConfig):
+    """Which surrogate the open-loop planner uses, how long its plan is, where w_cryst comes from
+    (and every controller node's keys and waits: sfc_contract.controller.ControllerNodeConfig)."""
 
     model_kind: str = param("nn", "surrogate kind (the paper's open loop: nn)", choices=KINDS)
     model_path: str = param("", "surrogate artifact JSON (empty: the shipped sfc_mpc_node/models/<model_kind>.json)")
@@ -33,16 +35,8 @@ class OpenLoopNodeConfig:
                             "(sfc run sets the scenario's)", lo=1, hi=MAX_PLAN_STEPS)
     plan_deadline_s: float = param(120.0, "wall-clock limit of the one planning solve [s] (replaces deadline_s; "
                                    "the plant's lockstep timeout must be longer)", lo=1e-3, hi=3600.0)
-    authority_key_file: str = param(
-        "", "the deployment's command authority key file (docs/authority.md): every setpoint is signed with "
-        "it under the node's name (sfc_open_loop); '' = unsigned (a plant with authority on refuses them)")
-    authority_keyring_file: str = param(
-        "", "key ring (sfc_contract.loop_auth, mode 0600; docs/authority.md): the estimator's and the plant's "
-        "keys verify the NARX state and the feed before use (as mpc_node). '' = unverified (development)")
-    authority_estimator_id: str = param("sfc_estimator", "the signer id of the only producer of the NARX state")
-    authority_plant_id: str = param("sfc_plant", "the signer id of the only producer of the feed")
 
-    def __post_init__(self):
+    def check(self) -> None:
         problems = [p for p in (check_value(s, getattr(self, s.name)) for s in param_specs(type(self))) if p]
         if problems:
             raise ValueError("OpenLoopNodeConfig: " + "; ".join(problems))
