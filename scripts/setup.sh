@@ -75,7 +75,7 @@ fi
 # 4. colcon build of ros_ws/ (merge + symlink install: Python edits need no rebuild; new files,
 #    entry points or messages do, and change the hash below)
 build_inputs() {
-  find sfc_interfaces sfc_contract sfc_ros sfc_plant sfc_estimator sfc_mpc_node sfc_training sfc_bags sfc_bringup sfc_testing sfc_foxglove ros_ws/src \
+  find sfc_interfaces sfc_contract sfc_ros sfc_plant sfc_estimator sfc_mpc_node sfc_training sfc_bags sfc_bringup sfc_testing sfc_foxglove sfc_pid_controller ros_ws/src \
     \( -name __pycache__ -o -name '*.egg-info' -o -name runs \) -prune -o \
     \( -type f -o -type l \) -print | LC_ALL=C sort
   cat sfc_interfaces/CMakeLists.txt sfc_interfaces/package.xml sfc_interfaces/msg/*.msg \

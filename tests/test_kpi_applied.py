@@ -47,7 +47,7 @@ def test_shares_over_the_control_steps_counts_over_the_run():
     assert "held the previous setpoint" in warnings[1] and "--allow-holds" in warnings[1]
     assert applied_warnings(k, allow_holds=True) == warnings[:1]     # another source is never accepted
     table = format_table2({"cqr": k})
-    assert "applied from MPC                  50.0 %" in table and "applied held" in table
+    assert "applied from controller           50.0 %" in table and "applied held" in table
     line = [ln for ln in summary_lines(k) if "applied flows" in ln][0]
     assert "50.0 / 16.7 / 16.7 / 16.7 % of 6 control steps" in line
 

@@ -30,7 +30,7 @@ from sfc_contract import argtypes
 from sfc_contract.outputs import OutputError
 from sfc_contract.scenario import DEFAULT_SCENARIO
 from sfc_experiments import ConfigError, Exit, RunRequest, RunResult, model_kinds, run_experiment, scenario_of
-from sfc_experiments.api import out_of
+from sfc_experiments.api import controller_name, out_of
 from sfc_experiments.request import Fault
 
 #: the errors of a run that did not finish (exit 1) and of an output or bag that cannot be used (exit 2)
@@ -93,6 +93,8 @@ def request_from_args(args, **changes) -> RunRequest:
         mpc_solver=getattr(args, "mpc_solver", None), record=getattr(args, "record", True),
         live=getattr(args, "live", False), live_port=getattr(args, "live_port", 8765),
         live_address=getattr(args, "live_address", "127.0.0.1"), open_loop=getattr(args, "open_loop", False),
+        controller=getattr(args, "controller", "") or "",
+        controller_params_file=getattr(args, "controller_params", "") or "",
         domain_id=int(getattr(args, "domain_id", 91)), timeout_s=float(getattr(args, "timeout", 1800.0)),
         quiet=getattr(args, "quiet", False), allow_holds=getattr(args, "allow_holds", False),
         allow_incomplete=getattr(args, "allow_incomplete", False), faults=faults_from_args(args),
@@ -129,6 +131,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--live-port", type=argtypes.tcp_port, default=8765,
                         help="bridge port with --live (0 = any free port)")
     parser.add_argument("--live-address", default="127.0.0.1", help="bridge bind address with --live")
+    parser.add_argument("--controller", default="", metavar="NAME|PKG/EXE",
+                        help="a controller in the MPC's place: 'pid' (the example, sfc_pid_controller) or "
+                             "PACKAGE/EXECUTABLE of an installed controller package built on "
+                             "sfc_ros.controller.ControllerNode (docs/controllers.md); keys provisioned as the MPC's")
+    parser.add_argument("--controller-params", default="", metavar="FILE",
+                        help="a ROS 2 parameter file for --controller's node")
     parser.add_argument("--open-loop", action="store_true",
                         help="open_loop_node instead of mpc_node: the MPC problem solved once over the run, the "
                              "plan applied blindly (the paper's open loop)")
@@ -170,7 +178,7 @@ def report(prog: str, result: RunResult, as_json: bool = False) -> int:
     from sfc_experiments.kpi import format_kpis
 
     print(json.dumps(dict(result.kpis, verdict=v.to_dict()), indent=2) if as_json else "\n".join(
-        [format_kpis(result.request.model, result.kpis)] + check.table_lines()))
+        [format_kpis(controller_name(result.request), result.kpis)] + check.table_lines()))
     print(f"bag: {result.bag}")
     for line in v.notes():                  # restarts: named, accepted
         print(line)

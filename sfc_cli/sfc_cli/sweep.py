@@ -1,4 +1,7 @@
-"""`sfc sweep`: case study 1 in closed loop for several surrogates; the paper's Table 2 side by side.
+"""`sfc sweep`: case study 1 in closed loop for several controllers; the paper's Table 2 side by side.
+
+The columns are the MPC on each surrogate (``--models``, default all) or any controllers
+(``--controllers nn cqr bll pid``: surrogate kinds, the example PID, PACKAGE/EXECUTABLE).
 
 Each model runs the same scenario (same plant seed, same steady start, same w_cryst step) through the
 real node graph, recorded to its own bag under --out-dir; the KPIs come from the bags. With
@@ -17,6 +20,7 @@ import sys
 
 from sfc_cli.run import EXPECTED, add_arguments, fail, request_from_args
 from sfc_contract import argtypes
+from sfc_contract.graph import controller_label
 from sfc_experiments import ConfigError, model_kinds, run_experiment, scenario_of
 from sfc_experiments.api import check_request, default_out
 from sfc_experiments.exits import worst
@@ -33,7 +37,11 @@ def main(argv: list[str] | None = None) -> int:
         return case_study2_main(argv)
     parser = argparse.ArgumentParser(prog="sfc sweep", description=__doc__.splitlines()[0])
     add_arguments(parser)
-    parser.add_argument("--models", nargs="+", default=list(model_kinds()), choices=model_kinds())
+    parser.add_argument("--models", nargs="+", default=None, choices=model_kinds(),
+                        help="the MPC's surrogates, one column each (default: all)")
+    parser.add_argument("--controllers", nargs="+", default=None, metavar="NAME",
+                        help="the columns of Table 2 by controller: a surrogate kind (the MPC on it), 'pid' or "
+                             "PACKAGE/EXECUTABLE (a user's controller, as sfc run --controller), e.g. nn cqr bll pid")
     parser.add_argument("--case-study", type=int, choices=(1, 2), default=1,
                         help="the paper's case study: 1 (Table 2), 2 (training-set size; see --case-study 2 --help)")
     parser.add_argument("--out-dir", default="", help="folder for the bags (default bags/runs/cs1_<time>)")
@@ -44,6 +52,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="plant seeds: each model (with --compare-open-loop: both loops) once per seed, Table 2 "
                              "as median [min, max] over them (default: the scenario's seed)")
     args = parser.parse_args(argv)
+    if args.models is not None and args.controllers is not None:
+        return fail("sfc sweep", ConfigError("--models and --controllers: give one of them (--controllers takes "
+                                             "the surrogate kinds too)"))
+    if args.controller:
+        return fail("sfc sweep", ConfigError("--controller: a sweep names its controllers with --controllers"))
+    columns = list(dict.fromkeys(args.controllers or args.models or model_kinds()))
     try:
         base = request_from_args(args)
         scenario = scenario_of(base)
@@ -60,10 +74,16 @@ def main(argv: list[str] | None = None) -> int:
         # run must not cost the first two (and nothing is created on a refusal)
         planned = []
         for seed in seeds:
-            for model in args.models:
+            for column in columns:
+                is_mpc = column in model_kinds()
+                try:
+                    model = column if is_mpc else controller_label(column)
+                except ValueError as exc:
+                    return fail("sfc sweep", ConfigError(str(exc).replace("--controller ", "--controllers ")))
                 name = model if seed is None else f"{model}_seed{seed}"
                 planned.append((seed, model, name, dataclasses.replace(
-                    base, model=model, model_path="", out=os.path.join(out_dir, name),
+                    base, model=column if is_mpc else base.model, controller="" if is_mpc else column,
+                    model_path="" if is_mpc else base.model_path, out=os.path.join(out_dir, name),
                     seed=seed if seed is not None else base.seed)))
         try:
             for _, _, _, request in planned:
@@ -74,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.compare_open_loop:
         from sfc_cli.tracking import compare
 
-        return compare(base, scenario, out_dir, args.seeds, args.models[0])
+        return compare(base, scenario, out_dir, args.seeds, columns[0])
     by_seed, verdicts_by = {}, {}
     changes = ", ".join(f"{c.w_cryst:g} after {c.after_control_steps}" for c in scenario.w_cryst_schedule)
     for seed, model, name, request in planned:

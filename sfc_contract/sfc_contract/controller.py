@@ -111,6 +111,20 @@ class ControllerState:
                    message=message)
 
 
+#: Table 2's economic stage cost: the MPC's default weights (sfc_mpc_node.mpc.MpcConfig: gamma_d50 [1/m],
+#: gamma_mpm / gamma_mtm [s/kg], the media's densities [kg/m^3]); tests/test_controllers.py checks them
+ECONOMIC_WEIGHTS = MappingProxyType({"gamma_d50": 1e5, "gamma_mpm": 1e3, "gamma_mtm": 1e2,
+                                     "rho_pm_kgm3": 1000.0, "rho_tm_kgm3": 1000.0})
+
+
+def economic_stage_cost(d50_m: float, q_pm_m3s: float, q_tm_m3s: float) -> float:
+    """-gamma_d50 d50_k - gamma_mpm mdot_PM + gamma_mtm mdot_TM at :data:`ECONOMIC_WEIGHTS`: the stage
+    cost Table 2 averages, for a controller that reports none of its own (the MPC reports its objective's)."""
+    w = ECONOMIC_WEIGHTS
+    return float(-w["gamma_d50"] * d50_m - w["gamma_mpm"] * w["rho_pm_kgm3"] * q_pm_m3s
+                 + w["gamma_mtm"] * w["rho_tm_kgm3"] * q_tm_m3s)
+
+
 def window_of(lo_hi: Optional[Mapping[str, Tuple[float, float]]] = None) -> Mapping[str, Tuple[float, float]]:
     """The flows' window by wire name (default: the operating window, sfc_contract.window)."""
     return MappingProxyType(dict(lo_hi or FLOW_WINDOW_M3S))

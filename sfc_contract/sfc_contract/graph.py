@@ -24,6 +24,7 @@ then the others are stopped, the recorder last, so it still records what they se
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass, field
 from typing import Any, Dict, Mapping, Optional, Tuple
@@ -40,10 +41,41 @@ NODE_TABLE: Dict[str, Tuple[str, str, str, str]] = {
     "open_loop": ("sfc_mpc_node", "open_loop_node", "sfc_open_loop", "open_loop.yaml"),
     "plant": ("sfc_plant", "plant_node", "sfc_plant", "plant.yaml"),
 }
-#: the roles that command the plant (their node name is the plant's ``authority_controller``)
-CONTROLLER_ROLES = ("mpc", "open_loop")
+#: the roles that command the plant (their node name is the plant's ``authority_controller``);
+#: "controller" is a user's controller in the MPC's place (``sfc run --controller``, :func:`controller_target`)
+CONTROLLER_ROLES = ("mpc", "open_loop", "controller")
 #: the start order (a role that is not in a graph is skipped); the plant comes last
-START_ORDER = ("bridge", "recorder", "estimator", "mpc", "open_loop", "plant")
+START_ORDER = ("bridge", "recorder", "estimator", "mpc", "open_loop", "controller", "plant")
+#: the controllers ``--controller NAME`` knows by name: NAME -> (package, executable, ROS node name).
+#: Any other is given as PACKAGE/EXECUTABLE (docs/controllers.md)
+NAMED_CONTROLLERS: Dict[str, Tuple[str, str, str]] = {
+    "pid": ("sfc_pid_controller", "pid_controller", "sfc_pid"),
+}
+#: the MPC's surrogate kinds and the open loop are not --controller values (--model, --open-loop)
+_NAME_OK = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_")
+
+
+def controller_target(text: str) -> Tuple[str, str, str]:
+    """(package, executable, node name) of a ``--controller`` value: a name of
+    :data:`NAMED_CONTROLLERS` or ``PACKAGE/EXECUTABLE`` (its node runs under the executable's name,
+    remapped, which is the controller_id the plant accepts). ValueError naming the forms."""
+    text = str(text).strip()
+    if text in NAMED_CONTROLLERS:
+        return NAMED_CONTROLLERS[text]
+    package, sep, exe = text.partition("/")
+    ok = sep and package and exe and "/" not in exe and set(package) <= _NAME_OK | {"-"} and set(exe) <= _NAME_OK \
+        and not exe[0].isdigit()
+    if not ok:
+        raise ValueError(f"--controller {text!r}: {' or '.join(map(repr, NAMED_CONTROLLERS))} or PACKAGE/EXECUTABLE "
+                         "(an installed ROS 2 package's node executable, built on sfc_ros.controller.ControllerNode; "
+                         "docs/controllers.md)")
+    return package, exe, exe
+
+
+def controller_label(text: str) -> str:
+    """What a ``--controller`` value is called in tables (Table 2's column): its name, or the executable."""
+    text = str(text).strip()
+    return text if text in NAMED_CONTROLLERS else controller_target(text)[1]
 #: with an open loop the plant waits this long for the answer to a step (the one planning solve
 #: comes first; open_loop.yaml's plan_deadline_s is 120 s)
 OPEN_LOOP_LOCKSTEP_TIMEOUT_S = 180.0
@@ -140,6 +172,7 @@ def restartable_env() -> Dict[str, str]:
 RESTART_POLICIES: Dict[str, RestartPolicy] = {
     "mpc": RestartPolicy(restart=True),
     "open_loop": RestartPolicy(restart=False),      # its one plan is the run: no second one
+    "controller": RestartPolicy(restart=True),      # a user's, in the MPC's place: as the MPC
     "estimator": RestartPolicy(restart=True),
     "plant": RestartPolicy(restart=True, launch_respawn=False),
     "recorder": RestartPolicy(restart=True, launch_respawn=False),
@@ -159,6 +192,7 @@ class NodeSpec:
     params_file: str                         # absolute path, '' = none
     parameters: Mapping[str, Any] = field(default_factory=dict)
     restart: RestartPolicy = field(default_factory=RestartPolicy)
+    remap_name: bool = False                 # started with ``-r __node:=<name>`` (a user's controller)
 
     @property
     def params_files(self) -> Tuple[str, ...]:
@@ -194,8 +228,7 @@ class GraphSpec:
 
     def with_parameters(self, role: str, **values) -> "GraphSpec":
         """A copy with more single values for one node (e.g. a benchmark's plant seed)."""
-        nodes = tuple(NodeSpec(n.role, n.package, n.executable, n.name, n.params_file,
-                               dict(n.parameters, **values), n.restart) if n.role == role else n
+        nodes = tuple(dataclasses.replace(n, parameters=dict(n.parameters, **values)) if n.role == role else n
                       for n in self.nodes)
         return GraphSpec(nodes, self.scenario, self.model_kind, self.end_role, self.stop_last)
 
@@ -218,35 +251,53 @@ def closed_loop_graph(scenario: Scenario, model_kind: str, *, model_path: str = 
                       live_port: int = 8765, live_address: str = "127.0.0.1",
                       open_loop: bool = False, authority_key_file: str = "",
                       params_files: Optional[Mapping[str, str]] = None,
-                      authority_keyrings: Optional[Mapping[str, str]] = None) -> GraphSpec:
+                      authority_keyrings: Optional[Mapping[str, str]] = None,
+                      controller: str = "", controller_params_file: str = "") -> GraphSpec:
     """The graph of one experiment: the plant (lockstep, owns /clock), the estimator, the MPC (or
-    with ``open_loop`` the open-loop planner in its place), the recorder writing ``output_dir``
-    when ``record``, the Foxglove bridge when ``live``. ``model_path`` '' = the shipped artifact
-    of ``model_kind`` (FileNotFoundError when it is missing). ``authority_key_file``: the command
-    authority key shared by the plant and the controller ('' = the authority off: development).
-    ``params_files``: role -> parameter file instead of the shipped one. ``authority_keyrings``: role
-    -> the node's key ring (sfc_contract.loop_auth.provision_keyrings: producer authentication of
-    the loop's messages) for the plant, the estimator and the MPC (the open-loop node has none)."""
-    model_path = model_path or str(paths.model_path(model_kind))
-    if not os.path.isfile(model_path):
-        raise FileNotFoundError(f"surrogate artifact {model_path} not found "
-                                f"(sfc train {model_kind} ... or --model-path / model_path)")
+    with ``open_loop`` the open-loop planner in its place, with ``controller`` a user's controller:
+    :func:`controller_target`), the recorder writing ``output_dir`` when ``record``, the Foxglove
+    bridge when ``live``. ``model_path`` '' = the shipped artifact of ``model_kind``
+    (FileNotFoundError when it is missing; not needed with ``controller``). ``authority_key_file``:
+    the command authority key shared by the plant and the controller ('' = the authority off:
+    development). ``params_files``: role -> parameter file instead of the shipped one
+    (``controller_params_file`` for a user's controller, which has none). ``authority_keyrings``:
+    role -> the node's key ring (sfc_contract.loop_auth.provision_keyrings: producer authentication
+    of the loop's messages) for the plant, the estimator and the MPC (the ring of role "mpc" goes
+    to whichever controller runs).
+
+    A user's controller gets the parameters of sfc_contract.controller.ControllerConfig that the
+    run decides: use_sim_time, the keys, the start-up readiness counts and the scenario's
+    ``d90_max_m``; the scenario's ``mpc`` mapping is the MPC's and is not passed."""
+    if controller and open_loop:
+        raise ValueError("a user's controller and the open loop both take the MPC's place: one of the two")
+    if not controller:
+        model_path = model_path or str(paths.model_path(model_kind))
+        if not os.path.isfile(model_path):
+            raise FileNotFoundError(f"surrogate artifact {model_path} not found "
+                                    f"(sfc train {model_kind} ... or --model-path / model_path)")
     files = dict(params_files or {})
     unknown = sorted(set(files) - set(NODE_TABLE))
     if unknown:      # a misspelt role would silently run the shipped file
         raise ValueError(f"params_files: unknown roles {unknown}; known: {sorted(NODE_TABLE)}")
-    controller = "open_loop" if open_loop else "mpc"
+    role = "controller" if controller else "open_loop" if open_loop else "mpc"
+    if controller:
+        package, exe, node_name = controller_target(controller)
+    else:
+        package, exe, node_name, _ = NODE_TABLE[role]
     listeners = [r for r, on in (("recorder", record), ("bridge", live)) if on]
     plant = dict(scenario.plant_parameters(), **plant_startup_gate(listeners),
                  startup_timeout_s=STARTUP_TIMEOUT_S, startup_settle_s=STARTUP_SETTLE_S,
                  exit_linger_s=EXIT_LINGER_S,
                  authority_key_file=authority_key_file,
-                 authority_controller=NODE_TABLE[controller][2])
+                 authority_controller=node_name)
     if open_loop:
         plant["lockstep_timeout_s"] = max(scenario.lockstep_timeout_s, OPEN_LOOP_LOCKSTEP_TIMEOUT_S)
-    ctrl = dict({"deadline_s": NO_DEADLINE_S}, **scenario.mpc_parameters(), use_sim_time=True, model_path=model_path,
-                model_kind=model_kind, sample_time_s=float(scenario.sample_time_s),
-                authority_key_file=authority_key_file)
+    if controller:
+        ctrl = dict(use_sim_time=True, authority_key_file=authority_key_file, d90_max_m=float(scenario.d90_max_m))
+    else:
+        ctrl = dict({"deadline_s": NO_DEADLINE_S}, **scenario.mpc_parameters(), use_sim_time=True,
+                    model_path=model_path, model_kind=model_kind, sample_time_s=float(scenario.sample_time_s),
+                    authority_key_file=authority_key_file)
     if open_loop:
         ctrl["plan_steps"] = scenario.control_steps
     else:
@@ -261,15 +312,21 @@ def closed_loop_graph(scenario: Scenario, model_kind: str, *, model_path: str = 
         # controller's, the plant's) readers of their outputs are matched (sfc_ros.readiness)
         "estimator": {"use_sim_time": True, "sample_time_s": float(scenario.sample_time_s),
                       "startup_min_state_subscribers": 1 + len(listeners)},
-        controller: ctrl,
+        role: ctrl,
         "plant": plant,
     }
-    for role, ring in dict(authority_keyrings or {}).items():
-        role = controller if role == "mpc" else role        # the open-loop node takes the MPC's ring
-        if role in ("plant", "estimator", controller) and role in values:
-            values[role]["authority_keyring_file"] = ring
+    for ring_role, ring in dict(authority_keyrings or {}).items():
+        ring_role = role if ring_role == "mpc" else ring_role   # the controller in the MPC's place takes its ring
+        if ring_role in ("plant", "estimator", role) and ring_role in values:
+            values[ring_role]["authority_keyring_file"] = ring
     wanted = {"bridge": live, "recorder": record}
-    nodes = tuple(node_spec(role, values[role], files.get(role))
-                  for role in START_ORDER if role in values and wanted.get(role, True))
-    return GraphSpec(nodes, scenario, model_kind)
-
+    nodes = []
+    for r in START_ORDER:
+        if r not in values or not wanted.get(r, True):
+            continue
+        if r == "controller":
+            nodes.append(NodeSpec("controller", package, exe, node_name, controller_params_file, values[r],
+                                  RESTART_POLICIES["controller"], remap_name=True))
+        else:
+            nodes.append(node_spec(r, values[r], files.get(r)))
+    return GraphSpec(tuple(nodes), scenario, controller_label(controller) if controller else model_kind)

@@ -22,6 +22,7 @@ SOURCE_DIRS = {
     "sfc_bringup": "sfc_bringup",
     "sfc_testing": "sfc_testing",
     "sfc_foxglove": "sfc_foxglove",
+    "sfc_pid_controller": "sfc_pid_controller",
 }
 
 

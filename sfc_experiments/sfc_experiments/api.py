@@ -99,8 +99,51 @@ def default_out(prefix: str) -> str:
     return str(paths.runs_dir() / f"{prefix}_{time.strftime('%Y%m%d-%H%M%S')}")
 
 
+def controller_name(request: RunRequest) -> str:
+    """What the run's controller is called in tables: the model kind of the MPC, or the user's
+    controller's name (sfc_contract.graph.controller_label)."""
+    if request.controller:
+        from sfc_contract.graph import controller_label
+
+        return controller_label(request.controller)
+    return request.model
+
+
 def out_of(request: RunRequest, scenario: Scenario) -> str:
-    return request.out or default_out(f"{scenario.name}_{request.model}{'_open_loop' if request.open_loop else ''}")
+    return request.out or default_out(f"{scenario.name}_{controller_name(request)}"
+                                      f"{'_open_loop' if request.open_loop else ''}")
+
+
+def check_controller(request: RunRequest) -> None:
+    """ConfigError for a ``--controller`` that cannot run: not a name or PACKAGE/EXECUTABLE, with
+    --open-loop or the in-process runner, not installed (its executable not on AMENT_PREFIX_PATH),
+    a parameter file that is missing or malformed."""
+    from sfc_contract.graph import controller_target
+    from sfc_ros.launcher import executable
+
+    if request.open_loop:
+        raise ConfigError(f"--controller {request.controller} and --open-loop both take the MPC's place: "
+                          "one of the two")
+    if request.runner != "graph":
+        raise ConfigError(f"--controller {request.controller}: a user's controller runs in the node graph "
+                          "(not --runner inprocess)")
+    try:
+        package, exe, _ = controller_target(request.controller)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    try:
+        executable(package, exe)
+    except FileNotFoundError:
+        raise ConfigError(f"--controller {request.controller}: no executable {package}/{exe} on AMENT_PREFIX_PATH "
+                          "(build its package with colcon and source its install/setup.bash; "
+                          "docs/controllers.md)") from None
+    if request.controller_params_file:
+        from sfc_contract.yamlio import load_parameter_file
+
+        try:
+            load_parameter_file(request.controller_params_file)
+        except ValueError as exc:
+            raise ConfigError(f"--controller-params: {exc}") from None
 
 
 def check_request(request: RunRequest, scenario: Optional[Scenario] = None) -> None:
@@ -114,11 +157,13 @@ def check_request(request: RunRequest, scenario: Optional[Scenario] = None) -> N
     scenario = scenario or scenario_of(request)
     if request.model not in model_kinds():
         raise ConfigError(f"--model {request.model!r}: one of {', '.join(model_kinds())}")
+    if request.controller:
+        check_controller(request)
     if request.runner == "graph" and not 0 <= int(request.domain_id) <= 232:
         raise ConfigError(f"--domain-id {request.domain_id}: a ROS_DOMAIN_ID is 0 to 232")
     if request.mpc_solver is not None and request.mpc_solver not in mpc_solvers():
         raise ConfigError(f"--mpc-solver {request.mpc_solver!r}: the MPC's solvers are {', '.join(mpc_solvers())}")
-    if request.artifact is None:
+    if request.artifact is None and not request.controller:
         from sfc_mpc_node.surrogate.artifact import load_artifact
 
         model_path = request.model_path or str(paths.model_path(request.model))
@@ -136,7 +181,8 @@ def check_request(request: RunRequest, scenario: Optional[Scenario] = None) -> N
             raise ConfigError(f"--open-loop plans all {scenario.control_steps} control steps at once: at most "
                               f"{MAX_PLAN_STEPS}")
     check_faults(request, scenario)
-    check_controller_parameters(request, scenario)
+    if not request.controller:        # the scenario's mpc mapping is the MPC's: not passed to another controller
+        check_controller_parameters(request, scenario)
     check_limits(request, scenario)
     out = request.out
     if request.runner == "graph" and out and os.path.lexists(out) and (request.record or not os.path.isdir(out)):
@@ -265,8 +311,9 @@ def graph_roles(request: RunRequest) -> tuple:
     unless --no-record, the open-loop node in the MPC's place)."""
     from sfc_contract.graph import START_ORDER
 
-    wanted = {"bridge": request.live, "recorder": request.record, "mpc": not request.open_loop,
-              "open_loop": request.open_loop}
+    wanted = {"bridge": request.live, "recorder": request.record,
+              "mpc": not request.open_loop and not request.controller, "open_loop": request.open_loop,
+              "controller": bool(request.controller)}
     return tuple(r for r in START_ORDER if wanted.get(r, True))
 
 
@@ -278,6 +325,8 @@ def requested_solver(spec) -> str:
     from .inprocess import file_parameters
 
     node = spec.controller
+    if node.role == "controller":         # a user's controller: its diagnostics' solver_used is its name
+        return spec.model_kind
     if "solver" in node.parameters:
         return str(node.parameters["solver"])
     if node.params_file:
@@ -295,7 +344,8 @@ def graph_spec(request: RunRequest, scenario: Scenario, out: str = "", authority
     return closed_loop_graph(scenario, request.model, model_path=request.model_path, output_dir=out,
                              record=request.record, live=request.live, live_port=request.live_port,
                              live_address=request.live_address, open_loop=request.open_loop,
-                             authority_key_file=authority_key_file, authority_keyrings=keyrings)
+                             authority_key_file=authority_key_file, authority_keyrings=keyrings,
+                             controller=request.controller, controller_params_file=request.controller_params_file)
 
 
 def run_experiment(request: RunRequest) -> RunResult:

@@ -305,7 +305,7 @@ ROWS = (
 
 #: where the applied flows came from (rows under Table 2; the paper has none)
 APPLIED_ROWS = (
-    ("applied from MPC", "applied_mpc_share"),
+    ("applied from controller", "applied_mpc_share"),
     ("applied from fallback", "applied_fallback_share"),
     ("applied held", "applied_hold_share"),
     ("applied from other", "applied_other_share"),

@@ -86,6 +86,9 @@ class RunRequest:
     record: bool = True                     # graph: write a bag (and analyse it)
     analyze: bool = True                    # graph: tables, figures and kpis.json in <bag>/analysis
     open_loop: bool = False                 # open_loop_node instead of mpc_node
+    controller: str = ""                    # a user's controller instead of mpc_node: "pid" or PACKAGE/EXECUTABLE
+                                            # (sfc_contract.graph.controller_target; '' = the MPC of ``model``)
+    controller_params_file: str = ""        # its parameter file ('' = its defaults and the run's values)
     live: bool = False                      # also the Foxglove bridge
     live_port: int = 8765
     live_address: str = "127.0.0.1"

@@ -269,6 +269,7 @@ class ControllerNode(Node):
         if cmd is None:
             return self._fallback_command(state, step, why), True
         cmd.diagnostics.setdefault("solve_time_s", elapsed)
+        _stage_cost(cmd, state)
         if cmd.fallback_reason:          # the controller fell back itself (the MPC's failed solve)
             self.fallbacks[cc.category(cmd.fallback_reason)] += 1
             return cmd, True
@@ -310,6 +311,8 @@ class ControllerNode(Node):
             cmd = cc.Command(_safe(self.config))
         if not cmd.fallback_reason:
             cmd.fallback_reason = reason
+        if state is not None:
+            _stage_cost(cmd, state)
         return cmd
 
     def _answered(self, step: int, fallback: bool = True) -> None:
@@ -367,6 +370,13 @@ class ControllerNode(Node):
         if self._worker is not None:
             self._worker.shutdown(wait=False, cancel_futures=True)
         return super().destroy_node()
+
+
+def _stage_cost(cmd: cc.Command, state: cc.ControllerState) -> None:
+    """Table 2's economic stage cost of the measured d50 and the flows, unless compute gave one."""
+    if "stage_cost" not in cmd.diagnostics and math.isfinite(state.d50_m):
+        f = cmd.flows
+        cmd.diagnostics["stage_cost"] = cc.economic_stage_cost(state.d50_m, float(f.q_pm_m3s), float(f.q_tm_m3s))
 
 
 class _Late(Exception):

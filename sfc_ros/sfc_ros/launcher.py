@@ -247,8 +247,10 @@ class Graph:
         executable with its parameter file and single values (``extra`` on top), under ``name``
         (default its role). ``hold_signals``, ``env`` and ``prefix`` as for :meth:`start`
         (every sfc node handles held signals)."""
+        # a user's controller runs under the graph's name for it (the controller_id the plant accepts)
+        args = ("--ros-args", "-r", f"__node:={node.name}") if getattr(node, "remap_name", False) else ()
         return self.start(name or node.role, node.package, node.executable,
-                          dict(node.parameters, **extra), params_files=node.params_files,
+                          dict(node.parameters, **extra), params_files=node.params_files, args=args,
                           env=env, hold_signals=hold_signals, prefix=prefix)
 
     def node(self, name: str) -> NodeProcess:
