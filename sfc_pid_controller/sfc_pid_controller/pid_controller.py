@@ -15,7 +15,8 @@ from dataclasses import dataclass
 from sfc_contract.config import param
 from sfc_contract.controller import ControllerConfig, Flows
 from sfc_contract.window import FLOW_WINDOW_M3S
-from sfc_ros.controller import ControllerNode, main as run_controller
+from sfc_ros.controller import ControllerNode
+from sfc_ros.controller import main as run_controller
 
 
 @dataclass

@@ -1,6 +1,7 @@
 """The PI law of the example controller (no ROS needed)."""
-from sfc_contract.window import FLOW_WINDOW_M3S
 from sfc_pid_controller.pid_controller import PidConfig, next_q_tm
+
+from sfc_contract.window import FLOW_WINDOW_M3S
 
 
 def test_too_large_crystals_raise_the_cooling_flow_and_the_window_clamps_it():
