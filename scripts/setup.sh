@@ -97,7 +97,15 @@ if ! stage_ok build "$build_hash" || [ ! -f ros_ws/install/setup.bash ]; then
 else
   log "ros_ws build up to date"
 fi
-# 5. the condensed SQP's kernels compiled into numba's cache (beside the modules), once for the
+# 5. the pytest plugin (sfc_pytest: the fixtures sfc_graph / sfc_plant for users' tests) installed into the venv,
+#    editable, so that any pytest run in this environment finds it through its entry point
+plugin_hash="$(hash_of sfc_pytest/setup.py)"
+if ! stage_ok plugin "$plugin_hash" || ! "$VENV/bin/python" -m pip show -q sfc-pytest >/dev/null 2>&1; then
+  log "installing the pytest plugin (sfc_pytest, editable)"
+  "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e sfc_pytest
+  stage_done plugin "$plugin_hash"
+fi
+# 6. the condensed SQP's kernels compiled into numba's cache (beside the modules), once for the
 #    workspace's packages (the nodes) and once for the sources (the tests import those): otherwise the
 #    first controller to start compiles them (~20 s here)
 warm_hash="$(hash_of sfc_mpc_node/sfc_mpc_node/mpc/sqp_kernels.py sfc_mpc_node/sfc_mpc_node/mpc/qp.py \

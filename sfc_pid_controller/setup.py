@@ -9,7 +9,11 @@ setup(
     packages=find_packages(exclude=["test"]),
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
-        ("share/" + PACKAGE, ["package.xml"]),
+        # the package's own files also under share/: `sfc new-controller` copies them
+        ("share/" + PACKAGE, ["package.xml", "setup.py", "setup.cfg"]),
+        ("share/" + PACKAGE + "/resource", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE + "/" + PACKAGE, [PACKAGE + "/__init__.py", PACKAGE + "/pid_controller.py"]),
+        ("share/" + PACKAGE + "/test", ["test/test_pid.py"]),
     ],
     install_requires=["setuptools"],
     zip_safe=True,

@@ -13,6 +13,8 @@
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>rosidl_parser</exec_depend>
   <exec_depend>sfc_contract</exec_depend>
+  <!-- the controller base (sfc_ros.controller) speaks the loop's messages -->
+  <exec_depend>sfc_interfaces</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

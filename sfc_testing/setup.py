@@ -41,6 +41,7 @@ setup(
             "demo_publisher = sfc_testing.demo_publisher:main",
             "make_reference = sfc_testing.make_reference:main",
             "rogue_publisher = sfc_testing.rogue_publisher:main",
+            "faulty_controller = sfc_testing.faulty_controller:main",
         ],
     },
 )

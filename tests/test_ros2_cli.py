@@ -238,6 +238,47 @@ def test_ros2_launch_respawns_a_killed_node_and_the_run_ends_cleanly(ros2_cli, r
     assert check_bag(tmp_path / "bag", steps).complete
 
 
+# --- ros2 launch controller:=pid: a user's controller in the MPC's place ------------------------
+#: the closed loop with the example PID controller (sfc_pid_controller) instead of the MPC
+PID_GRAPH = {**{e: n for e, n in GRAPH.items() if e != "mpc_node"}, "pid_controller": "/sfc_pid"}
+
+
+def test_ros2_launch_with_controller_pid_runs_it_in_the_mpcs_place(ros2_cli, ros_domain, tmp_path):
+    """``controller:=pid`` (with a controller_params file keyed by its node name): the PID node
+    runs under its node name sfc_pid instead of the MPC, with the MPC's keys (the authority key,
+    the mpc key ring) and the plant's authority_controller sfc_pid; the launch ends with exit 0
+    when the plant has run its last step, and every applied setpoint in the bag is the PID's
+    (controller_id sfc_pid), none held."""
+    from sfc_bags.reader import open_bag
+    from sfc_contract.scenario import load_scenario
+    from sfc_contract.yamlio import load_parameter_file
+    from sfc_experiments.completeness import check_bag
+
+    params = tmp_path / "pid.yaml"
+    params.write_text("sfc_pid:\n  ros__parameters:\n    d90_margin_m: 4.0e-5\n")     # its default
+    scenario = scenario_file(tmp_path, SWITCH_AFTER)
+    launch = Launch(ros2_cli, ros_domain, tmp_path / "launch.log", scenario=scenario, controller="pid",
+                    controller_params=params, output_dir=tmp_path / "bag", seed=3, max_steps=STEPS)
+    _assert_clean_end(launch, launch.wait(budget_s=900), PID_GRAPH)
+    out = launch.output()
+    assert "[mpc_node-" not in out and "[pid_controller-" in out, out[-4000:]
+    roles = ("recorder", "estimator", "controller", "plant")
+    launch.assert_run_files(roles)
+    run = _run_dir(launch.ros_log)
+    values = {r: load_parameter_file(run / f"{r}.yaml")["/**"]["ros__parameters"] for r in roles}
+    assert values["plant"]["authority_controller"] == "sfc_pid"
+    assert values["controller"]["authority_key_file"] == values["plant"]["authority_key_file"]
+    assert values["controller"]["authority_keyring_file"] == str(run / "keys" / "mpc.keyring")
+
+    steps = load_scenario(scenario).with_overrides(control_steps=STEPS).max_steps
+    assert f"max_steps={steps} reached" in out, out[-4000:]          # the plant's last step
+    assert check_bag(tmp_path / "bag", steps).complete
+    applied = [m for _, m in open_bag(str(tmp_path / "bag")).decoded([topics.APPLIED_SETPOINT])]
+    assert len(applied) == steps, len(applied)
+    bad = [(a.step, a.source, a.controller_id, a.held) for a in applied if a.controller_id != "sfc_pid" or a.held]
+    assert not bad, bad
+
+
 # --- launch_ros' parameter files: what the nodes' pre-check reads (tests/test_params_files.py) ---
 
 CAPTURE = """#!/bin/sh
@@ -382,6 +423,32 @@ def test_launch_file_refuses_what_launch_cannot_read(ros2_cli, ros_domain, tmp_p
         p = ros2(env, ros_domain, "launch", "sfc_bringup", "sfc_closed_loop.launch.py", *args,
                  "--launch-prefix", capture, timeout=300)
         assert p.returncode != 0 and said in p.stdout + p.stderr, (args, p.stdout[-3000:], p.stderr[-3000:])
+        assert not list(out.iterdir()), args
+    assert not [f for f in logs.rglob("*") if f.suffix in (".key", ".keyring")]
+
+
+def test_launch_file_refuses_a_controller_it_cannot_start(ros2_cli, ros_domain, tmp_path):
+    """A controller value that is neither 'pid' nor PACKAGE/EXECUTABLE, one that is not installed, a
+    controller_params that is no parameter file or comes without controller: refused before any node
+    starts, in one line naming the argument; no key is left in the run's log directory."""
+    env, capture, out, logs = _capture_env(ros2_cli, tmp_path)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("[1, 2]\n")
+    forms = "'pid' or PACKAGE/EXECUTABLE"
+    for args, said in ((["controller:=no/such/thing"], f"launch argument controller:='no/such/thing': {forms}"),
+                       (["controller:=%%bad"], f"launch argument controller:='%%bad': {forms}"),
+                       (["controller:=no_such_pkg/ctl"], "launch argument controller:='no_such_pkg/ctl': not "
+                                                         "installed (package 'no_such_pkg' not found"),
+                       (["controller:=pid", f"controller_params:={bad}"],
+                        f"launch argument controller_params:='{bad}': "),
+                       ([f"controller_params:={bad}"], f"launch argument controller_params:='{bad}' is the "
+                                                        "parameter file of controller:=...")):
+        p = ros2(env, ros_domain, "launch", "sfc_bringup", "sfc_closed_loop.launch.py", *args,
+                 "--launch-prefix", capture, timeout=300)
+        text = p.stdout + p.stderr
+        lines = [ln for ln in text.splitlines() if said in ln]
+        assert p.returncode != 0 and len(lines) == 1 and lines[0].startswith("[ERROR] [launch]"), (args, text[-3000:])
+        assert "Traceback" not in text, (args, text[-3000:])
         assert not list(out.iterdir()), args
     assert not [f for f in logs.rglob("*") if f.suffix in (".key", ".keyring")]
 

@@ -25,6 +25,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("sfc_bench.runner:main", "run the benchmarks and print 'name: value unit' lines"),
     "operator": ("sfc_cli.operator:main", "operator commands to a running plant (sfc operator mode manual --key FILE)"),
     "sweep": ("sfc_cli.sweep:main", "run a closed-loop case study for several models and tabulate it"),
+    "new-controller": ("sfc_cli.new_controller:main",
+                       "write a controller package of your own from the example PID (docs/controllers.md)"),
 }
 
 #: the plain Python packages of the checkout (not ROS packages: not in sfc_contract.paths.SOURCE_DIRS)

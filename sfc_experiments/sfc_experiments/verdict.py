@@ -60,6 +60,11 @@ class Verdict:
         return not self.reasons
 
     @property
+    def ok(self) -> bool:
+        """The same as ``accepted`` (what a user's test asserts: ``assert run.verdict.ok``)."""
+        return self.accepted
+
+    @property
     def exit_code(self) -> Exit:
         return self.reasons[0][0] if self.reasons else Exit.OK
 

@@ -30,7 +30,6 @@ try:
     from sfc_mpc_node.mpc import MpcConfig
     from sfc_mpc_node.node_config import MpcNodeConfig
     from sfc_ros import controller
-    from sfc_ros.params import declare_config
 except KeyboardInterrupt:  # pragma: no cover - timing dependent
     quiet_exit()
 
@@ -53,9 +52,9 @@ class MpcNode(controller.ControllerNode):
     node_name = "sfc_mpc_node"
 
     def __init__(self, **kwargs):
-        super().__init__(self.node_name, config=MpcNodeConfig, **kwargs)
+        super().__init__(self.node_name, config=MpcNodeConfig, also=(MpcConfig,), **kwargs)
         self.node_cfg = self.config
-        self.cfg = declare_config(self, MpcConfig, last=True)
+        self.cfg = self.configs[MpcConfig]
         t0 = time.perf_counter()
         self.answerer = StateAnswerer.build(self.cfg, self.node_cfg)
         self.mpc, self.ctrl, self.kind = self.answerer.mpc, self.answerer.ctrl, self.answerer.kind

@@ -38,7 +38,6 @@ try:
     from sfc_mpc_node.open_loop_config import OpenLoopNodeConfig
     from sfc_mpc_node.surrogate import load_artifact
     from sfc_ros import controller
-    from sfc_ros.params import declare_config
 except KeyboardInterrupt:  # pragma: no cover - timing dependent
     quiet_exit()
 
@@ -54,9 +53,9 @@ class OpenLoopNode(controller.ControllerNode):
     node_name = NODE_NAME
 
     def __init__(self, **kwargs):
-        super().__init__(NODE_NAME, config=OpenLoopNodeConfig, **kwargs)
+        super().__init__(NODE_NAME, config=OpenLoopNodeConfig, also=(MpcConfig,), **kwargs)
         self.node_cfg = self.config
-        mpc_cfg = declare_config(self, MpcConfig, last=True)
+        mpc_cfg = self.configs[MpcConfig]
         self.cfg = mpc_cfg.replace(horizon=self.node_cfg.plan_steps, deadline_s=self.node_cfg.plan_deadline_s)
         kind, path = self.node_cfg.model_kind, self.node_cfg.artifact_path()
         art = load_artifact(path)

@@ -85,9 +85,16 @@ class ControllerNode(Node):
     answer_source = FlowSetpoint.SOURCE_MPC
     frame_id = ""
 
-    def __init__(self, node_name: str, *, config=cc.ControllerConfig, **kwargs):
+    def __init__(self, node_name: str, *, config=cc.ControllerConfig, also: Sequence[type] = (), **kwargs):
+        """``config``: the node's config dataclass (a ControllerNodeConfig); ``also``: further config
+        dataclasses of a subclass (the MPC's MpcConfig), declared right after it and kept in
+        ``self.configs`` by class. With ``also`` given, the parameters end there: an unknown name
+        is refused before anything is built (a key file read, an NLP)."""
         super().__init__(node_name, **kwargs)
         self.config = declare_config(self, config)
+        self.configs = {config: self.config}
+        for i, cls in enumerate(also):
+            self.configs[cls] = declare_config(self, cls, last=i == len(also) - 1)
         cfg = self.config
         trigger = getattr(cfg, "trigger", self.trigger)
         if trigger not in TRIGGERS:
@@ -288,8 +295,17 @@ class ControllerNode(Node):
         deadline = float(getattr(self.config, "compute_deadline_s", 0.0) or 0.0)
         if deadline <= 0:
             return self.compute(state)
-        if self._busy is not None and not self._busy.done():
-            raise _Late(f"{cc.BUSY}: the compute of an earlier step passed its deadline and has not returned")
+        if self._busy is not None:
+            # the compute of an earlier step passed its deadline: it gets one more deadline to return
+            # before this step's starts (one compute at a time), else this step is a fallback too
+            try:
+                self._busy.result(timeout=deadline)
+            except FutureTimeout:
+                raise _Late(f"{cc.BUSY}: the compute of an earlier step passed its deadline and has not "
+                            f"returned {deadline:g} s later") from None
+            except Exception:         # its result is dropped anyway (it was answered with the fallback)
+                pass
+            self._busy = None
         if self._worker is None:
             self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="compute")
         future = self._worker.submit(self.compute, state)
