@@ -293,3 +293,24 @@ def test_the_pytest_plugin_runs_a_users_tests_outside_the_repository(ros_availab
     proc = subprocess.run(["bash", "-c", cmd], capture_output=True, text=True, timeout=900, env=env)
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
     assert "4 passed" in proc.stdout, proc.stdout[-2000:]
+
+
+@pytest.mark.ros
+def test_sweep_puts_the_pid_beside_the_mpcs_in_table2(ros_available, ros_domain, tmp_path):
+    """`sfc sweep --controllers nn pid`: one Table 2 column per controller, each with its verdict."""
+    import json
+
+    out = tmp_path / "sweep"
+    proc = subprocess.run([SFC, "sweep", "--controllers", "nn", "pid", "--steps", "6", "--out-dir", str(out),
+                           "--domain-id", str(ros_domain)], capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    head = next(ln for ln in proc.stdout.splitlines() if ln.startswith("case study 1"))
+    assert "NN ours" in head and "PID ours" in head and head.index("NN ours") < head.index("PID ours")
+    verdict = next(ln for ln in proc.stdout.splitlines() if ln.startswith("verdict"))
+    assert verdict.split()[1:] == ["accepted", "-", "accepted", "-"]
+    table = json.loads((out / "table2.json").read_text())
+    assert set(table) == {"nn", "pid"} and all(t["verdict"]["accepted"] for t in table.values())
+    assert table["pid"]["solver_used"] == {"pid": 6}
+    refused = subprocess.run([SFC, "sweep", "--controllers", "nn", "p/q/r", "--out-dir", str(tmp_path / "x")],
+                             capture_output=True, text=True, timeout=120)
+    assert refused.returncode == 2 and "--controllers 'p/q/r'" in refused.stderr and not (tmp_path / "x").exists()

@@ -44,7 +44,7 @@ ADDRESSES = {"a": "10.231.0.1", "b": "10.231.0.2"}
 PREFIX_LEN = 24
 #: which side each role of the graph runs on
 HOST_OF_ROLE = {"plant": "a", "recorder": "a", "bridge": "a",
-                "estimator": "b", "mpc": "b", "open_loop": "b", "responder": "b"}
+                "estimator": "b", "mpc": "b", "open_loop": "b", "controller": "b", "responder": "b"}
 #: the Fast DDS profile shipped for the link (FASTDDS_DEFAULT_PROFILES_FILE on both sides)
 PROFILE_FILE = "fastdds_two_hosts.xml"
 #: how the two sides find each other (TwoHosts(discovery=...), sfc run --discovery)

@@ -39,8 +39,10 @@ CONTROLLER_SOURCES = ("mpc", "fallback")
 #: how many missing steps a line names
 FIRST_N = 8
 #: role -> (the kind of :func:`steps_in_bag` whose steps show it answered, the last step it answers
-#: relative to max_steps): the MPC's diagnostics, the estimator's NARX states
-RESTART_OUTPUTS = {"mpc": ("mpc_diagnostics", -1), "estimator": ("narx_state", 0)}
+#: relative to max_steps): the MPC's diagnostics (a user's controller publishes them too), the
+#: estimator's NARX states
+RESTART_OUTPUTS = {"mpc": ("mpc_diagnostics", -1), "controller": ("mpc_diagnostics", -1),
+                   "estimator": ("narx_state", 0)}
 
 
 @dataclass

@@ -365,7 +365,8 @@ class ControllerNode(Node):
         dm.header.frame_id = sp.header.frame_id
         values = dict(self.diagnostics_defaults(), step=int(step), model_kind=self.kind, success=not fallback,
                       fallback=bool(fallback), status="fallback" if fallback else "ok",
-                      fallback_reason=cmd.fallback_reason if fallback else "", solver_used=self.kind)
+                      fallback_reason=cmd.fallback_reason if fallback else "",
+                      solver_used="" if fallback else self.kind)     # as the MPC's: a fallback solved nothing
         values.update(cmd.diagnostics or {})
         values.update(q_pm_m3s=sp.q_pm_m3s, q_air_m3s=sp.q_air_m3s, q_tm_m3s=sp.q_tm_m3s)
         for name, value in values.items():
