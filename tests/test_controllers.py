@@ -295,6 +295,7 @@ def test_the_pytest_plugin_runs_a_users_tests_outside_the_repository(ros_availab
     assert "4 passed" in proc.stdout, proc.stdout[-2000:]
 
 
+@pytest.mark.slow     # 16 s, two runs: a sweep of the MPC runs in the default suite (tests/test_experiments_verdict.py)
 @pytest.mark.ros
 def test_sweep_puts_the_pid_beside_the_mpcs_in_table2(ros_available, ros_domain, tmp_path):
     """`sfc sweep --controllers nn pid`: one Table 2 column per controller, each with its verdict."""
@@ -314,3 +315,15 @@ def test_sweep_puts_the_pid_beside_the_mpcs_in_table2(ros_available, ros_domain,
     refused = subprocess.run([SFC, "sweep", "--controllers", "nn", "p/q/r", "--out-dir", str(tmp_path / "x")],
                              capture_output=True, text=True, timeout=120)
     assert refused.returncode == 2 and "--controllers 'p/q/r'" in refused.stderr and not (tmp_path / "x").exists()
+
+
+@pytest.mark.slow     # 20 s: restarts of every role are in tests/test_restarts.py
+@pytest.mark.ros
+def test_a_killed_users_controller_is_restarted_and_the_run_completes(ros_available, ros_domain, tmp_path):
+    out = tmp_path / "bag"
+    proc = subprocess.run([SFC, "run", "--controller", "pid", "--steps", "30", "--out", str(out), "--domain-id",
+                           str(ros_domain), "--kill", "controller:12"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "restart: controller died (killed by SIGKILL)" in proc.stdout
+    applied = _by_step(out, "/sfc/plant/applied_setpoint")
+    assert {a.controller_id for a in applied.values()} == {"sfc_pid"} and len(applied) >= 33

@@ -69,6 +69,8 @@ def check(misses, t_stop, t_resume, timeout_s, mpc_log, completeness):
     assert completeness.complete, completeness.lines()
 
 
+# slow (33 s, a 12 s stop): the MPC killed and restarted (tests/test_restarts.py) stays in the default suite
+@pytest.mark.slow
 def test_mpc_stopped_12s_misses_only_while_stopped(tmp_path, ros_domain):
     stop_s, timeout_s = 12.0, 4.0
     misses, t_stop, t_resume, log, comp = run_with_stopped_mpc(tmp_path, ros_domain, stop_s,

@@ -214,6 +214,8 @@ def _iso(ns: int) -> str:
     return datetime.datetime.fromtimestamp(ns / 1e9, datetime.timezone.utc).isoformat().replace("+00:00", "Z")
 
 
+# slow (64 s): the live view in the app stays in the default suite; the bag played to its end runs in make test-all
+@pytest.mark.slow
 def test_recorded_bag_played_to_its_end_in_the_app(served, live_run, screens):
     from sfc_bags.reader import open_bag
 

@@ -33,11 +33,13 @@ def test_policy_allows_at_most_n_restarts_in_a_window():
 
 
 def test_which_roles_restart():
-    """The MPC, the estimator and the bridge come back; the plant (from its checkpoint) and the
-    recorder (into the same bag) too, under ``sfc run`` only, which keeps their state (no launch
-    respawn); the open loop does not (its one plan is the run)."""
-    assert {r for r, p in RESTART_POLICIES.items() if p.restart} == {"mpc", "estimator", "plant", "recorder", "bridge"}
-    assert {r for r, p in RESTART_POLICIES.items() if p.restart and p.launch_respawn} == {"mpc", "estimator", "bridge"}
+    """The MPC (or a user's controller in its place), the estimator and the bridge come back; the
+    plant (from its checkpoint) and the recorder (into the same bag) too, under ``sfc run`` only,
+    which keeps their state (no launch respawn); the open loop does not (its one plan is the run)."""
+    assert {r for r, p in RESTART_POLICIES.items() if p.restart} == {"mpc", "controller", "estimator", "plant",
+                                                                     "recorder", "bridge"}
+    assert {r for r, p in RESTART_POLICIES.items() if p.restart and p.launch_respawn} == {"mpc", "controller",
+                                                                                          "estimator", "bridge"}
     # the delay outlasts the short DDS lease of fastdds_restartable.xml (its ghost must be gone)
     text = open(os.path.join(ROOT, "sfc_bringup", "config", "fastdds_restartable.xml")).read()
     assert "<leaseDuration><sec>4</sec>" in text

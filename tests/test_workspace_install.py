@@ -17,7 +17,8 @@ EXECUTABLES = {
     "sfc_estimator": ["estimator_node"],
     "sfc_mpc_node": ["mpc_node", "open_loop_node"],
     "sfc_bags": ["recorder_node", "replay_node"],
-    "sfc_testing": ["responder", "demo_publisher", "make_reference", "rogue_publisher"],
+    "sfc_testing": ["responder", "demo_publisher", "make_reference", "rogue_publisher", "faulty_controller"],
+    "sfc_pid_controller": ["pid_controller"],
 }
 #: the long-running ones, each a node on the graph (make_reference is a one-shot tool)
 NODES = [(p, e) for p, exes in EXECUTABLES.items() for e in exes if e != "make_reference"]
@@ -67,7 +68,8 @@ ARGS = {"demo_publisher": ["--wait-timeout-s", "3600"], "rogue_publisher": ["--w
 NODE_NAMES = {"plant_node": "sfc_plant", "estimator_node": "sfc_estimator", "mpc_node": "sfc_mpc_node",
               "open_loop_node": "sfc_open_loop",
               "recorder_node": "sfc_recorder", "replay_node": "sfc_replay", "responder": "sfc_responder",
-              "demo_publisher": "sfc_demo_publisher", "rogue_publisher": "sfc_rogue"}
+              "demo_publisher": "sfc_demo_publisher", "rogue_publisher": "sfc_rogue",
+              "pid_controller": "sfc_pid", "faulty_controller": "faulty_controller"}
 #: exit code on SIGINT: a node stops (0); the demo and rogue publishers had not finished (130)
 SIGINT_CODE = {"demo_publisher": 130, "rogue_publisher": 130}
 

@@ -33,8 +33,11 @@ OUTSIDE_WINDOW = "outside the window"
 LATE = "past the deadline"
 BUSY = "previous compute still running"
 INVALID_STATE = "state not valid"
-NO_STATE = "no authenticated state"
-FALLBACK_CATEGORIES = (RAISED, NOT_FLOWS, NOT_FINITE, OUTSIDE_WINDOW, LATE, BUSY, INVALID_STATE, NO_STATE)
+MALFORMED = "malformed"
+NO_STATE = "no authenticated"        # sfc_contract.loop_auth.NO_AUTHENTICATED_STATE: "no authenticated NarxState ..."
+FALLBACK_CATEGORIES = (RAISED, NOT_FLOWS, NOT_FINITE, OUTSIDE_WINDOW, LATE, BUSY, INVALID_STATE, MALFORMED, NO_STATE)
+#: the category of any other reason (a controller's own fallback with a reason of its own)
+OTHER = "other"
 
 
 class Flows(NamedTuple):
@@ -167,9 +170,9 @@ def check_command(value: Any, window: Mapping[str, Tuple[float, float]]) -> Tupl
 
 
 def category(reason: str) -> str:
-    """The fallback category a reason starts with (its text before ':'), else the reason."""
-    head = reason.split(":", 1)[0].strip()
-    return head if head in FALLBACK_CATEGORIES else head[:40]
+    """The fallback category a reason starts with (:data:`FALLBACK_CATEGORIES`), else :data:`OTHER`."""
+    text = str(reason).strip()
+    return next((c for c in FALLBACK_CATEGORIES if text.startswith(c)), OTHER)
 
 
 def _short(value: Any, n: int = 60) -> str:

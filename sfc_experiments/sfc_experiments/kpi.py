@@ -111,7 +111,10 @@ def applied_kpis(applied, first_step: int) -> dict:
 #: how the MPC's fallback_reason of an answer whose deadline passed starts: the controller's own
 #: check after the solve (sfc_mpc_node.mpc.controller: "deadline exceeded: <t> s > <deadline> s") and
 #: Ipopt stopped by its max_wall_time, which is the same deadline_s ("solver failed: <status>")
-DEADLINE_REASONS = ("deadline exceeded", "solver failed: Maximum_WallTime_Exceeded")
+#: and a user's controller whose compute() passed compute_deadline_s (sfc_contract.controller.LATE,
+#: BUSY: sfc_ros.controller), so that the verdict treats every controller's late answers alike
+DEADLINE_REASONS = ("deadline exceeded", "solver failed: Maximum_WallTime_Exceeded", "past the deadline",
+                    "previous compute still running")
 #: (requested solver, the solver that answered instead): a solver fallback
 SOLVER_FALLBACK = ("sqp", "ipopt")
 

@@ -1,7 +1,7 @@
 """A PI controller on d90 for the sfc plant: the example of docs/controllers.md.
 
 It keeps the measured d90 at ``d90_max_m - d90_margin_m`` by moving the tempering medium flow
-Q_TM (more cooling flow, smaller crystals), in velocity form from the flow the plant applied last
+Q_TM (in this plant more Q_TM gives smaller crystals), in velocity form from the flow the plant applied last
 (so a fallback or a clamp at the window winds nothing up); Q_PM and Q_air stay at the safe input.
 Everything else (topics, keys, lockstep, fallbacks, parameters, shutdown) is the base's:
 sfc_ros.controller.ControllerNode.

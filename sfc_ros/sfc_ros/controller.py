@@ -384,8 +384,11 @@ class ControllerNode(Node):
         self.pub_diag.publish(self.auth.sign(la.MPC_DIAGNOSTICS, dm))
 
     def destroy_node(self):
-        if self._worker is not None:
+        if getattr(self, "_worker", None) is not None:
             self._worker.shutdown(wait=False, cancel_futures=True)
+        if getattr(self, "answers", 0):
+            counts = ", ".join(f"{c} {n}" for c, n in sorted(self.fallbacks.items())) or "none"
+            self.get_logger().info(f"{self.answers} answers; fallbacks by reason: {counts}")
         return super().destroy_node()
 
 
