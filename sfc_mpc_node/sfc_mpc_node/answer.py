@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Any, Dict, Hashable, List, Optional, Sequence, Tuple
 
 from sfc_contract import narx
+from sfc_contract.controller import pick_newest
 from sfc_contract.narx import DECISION_NAMES, WIRE_FLOW_NAMES
 from sfc_contract.units import m3s_to_ml_min
 
@@ -84,21 +85,8 @@ class StateAnswerer:
         """Of the states queued now, as (step, key) in arrival order, the index of the one to
         answer: the newest (highest step; the later one of equal steps), None when it is the state
         answered last. Also the steps skipped and a log line when any were."""
-        best = 0
-        for i in range(1, len(queued)):
-            if queued[i][0] >= queued[best][0]:
-                best = i
-        skipped = [queued[i][0] for i in range(len(queued)) if i != best]
-        chosen: Optional[int] = best
-        if queued[best][1] == self.answered:
-            skipped.append(queued[best][0])
-            chosen = None
-        line = None
-        if skipped:
-            self.stale_skipped += len(skipped)
-            line = (f"skipped {len(skipped)} stale NarxState(s) (steps {sorted(skipped)}): "
-                    + (f"answering the newest, step {queued[best][0]}" if chosen is not None
-                       else "already answered"))
+        chosen, skipped, line = pick_newest(queued, self.answered)     # the one rule of every controller
+        self.stale_skipped += len(skipped)
         return chosen, skipped, line
 
     # ------------------------------------------------------------------------------ answer
