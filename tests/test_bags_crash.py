@@ -48,6 +48,8 @@ def mcap_recover(path):
     return steps
 
 
+# slow (18 s): a recorder SIGKILLed mid-run and its bag continued is in the default suite (tests/test_restarts.py)
+@pytest.mark.slow
 def test_sigkill_mid_run_keeps_flushed_chunks(tmp_path, capsys, ros_domain):
     bag = tmp_path / "killed"
     with Graph(ros_domain, str(tmp_path / "logs")) as graph:

@@ -134,12 +134,13 @@ def test_new_controller_writes_the_example_under_a_new_name(tmp_path):
 
 
 # ------------------------------------------------------------------------------ through the real graph
-def _by_step(bag, topic):
+def _by_step(bag, topic, keep=lambda m: True):
     from sfc_bags.reader import open_bag
 
     out = {}
     for _, m in open_bag(bag).decoded([topic]):
-        out[int(m.step)] = m
+        if keep(m):
+            out[int(m.step)] = m
     return out
 
 
@@ -164,11 +165,18 @@ def test_sfc_run_with_the_pid_closes_the_loop(ros_available, ros_domain, tmp_pat
 
 
 @pytest.mark.ros
-def test_the_base_answers_every_misbehaviour_with_its_marked_fallback(ros_available, ros_domain, tmp_path):
-    """A controller that raises, returns NaN, a flow outside the window, no flows, or passes its
-    deadline: each of those steps goes out as the base's fallback, marked and counted with its
-    reason; the loop goes on and the controller's good answers go out as its own."""
+def test_a_misbehaving_controller_gets_marked_fallbacks_and_a_second_controller_is_refused(ros_available, ros_domain,
+                                                                                            tmp_path):
+    """A user's controller that raises, returns NaN, a flow outside the window, no flows, or passes
+    its deadline: each of those steps goes out as the base's fallback, marked and counted with its
+    reason, signed by that controller; the loop goes on and its good answers go out as its own.
+    Meanwhile the MPC, up on the same domain before the run with a key of its own, answers every
+    NARX state on /sfc/setpoint too: the plant applies only the controller it names, refuses the
+    MPC's (unknown_controller) and raises the authority alarm, which rejects the run."""
+    from sfc_bags.reader import open_bag
+    from sfc_contract.authority import fresh_key_file
     from sfc_experiments import RunRequest, run_experiment
+    from sfc_ros.launcher import Graph
 
     params = tmp_path / "faulty.yaml"
     params.write_text(textwrap.dedent("""\
@@ -179,10 +187,19 @@ def test_the_base_answers_every_misbehaviour_with_its_marked_fallback(ros_availa
             slow_s: 1.5
             compute_deadline_s: 0.5
         """))
-    result = run_experiment(RunRequest(controller="sfc_testing/faulty_controller", controller_params_file=str(params),
-                                       control_steps=16, out=str(tmp_path / "bag"), domain_id=ros_domain, quiet=True))
+    with Graph(ros_domain, str(tmp_path / "second")) as graph:
+        mpc = graph.start("mpc", "sfc_mpc_node", "mpc_node", {"authority_key_file": fresh_key_file(str(tmp_path / "k")),
+                                                              "deadline_s": 0.0, "horizon": 5},
+                          params_files=[str(ROOT / "sfc_bringup" / "config" / "mpc.yaml")], hold_signals=True)
+        deadline = time.monotonic() + 120
+        while "mpc ready" not in mpc.output() and mpc.alive() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert "mpc ready" in mpc.output(), mpc.output()[-2000:]
+        result = run_experiment(RunRequest(controller="sfc_testing/faulty_controller",
+                                           controller_params_file=str(params), control_steps=16,
+                                           out=str(tmp_path / "bag"), domain_id=ros_domain, quiet=True))
     assert result.completeness.complete, result.completeness.lines()
-    diag = _by_step(result.bag, "/sfc/mpc/diagnostics")
+    diag = _by_step(result.bag, "/sfc/mpc/diagnostics", lambda m: m.model_kind == "faulty")   # not the MPC's
     applied = _by_step(result.bag, "/sfc/plant/applied_setpoint")
     want = {6: cc.RAISED, 7: cc.NOT_FINITE, 8: cc.OUTSIDE_WINDOW, 9: cc.NOT_FLOWS, 10: cc.LATE,
             14: cc.RAISED, 15: cc.NOT_FINITE, 16: cc.OUTSIDE_WINDOW, 17: cc.NOT_FLOWS, 18: cc.LATE}
@@ -196,44 +213,13 @@ def test_the_base_answers_every_misbehaviour_with_its_marked_fallback(ros_availa
         assert not diag[step].fallback and applied[step].source == "mpc", step
     # step 11 may find the slow compute of step 10 still running: then it is marked busy, never sent as its own
     assert (not diag[11].fallback) or diag[11].fallback_reason.startswith(cc.BUSY)
-    assert result.kpis["fallbacks"] >= len(want)
-
-
-@pytest.mark.ros
-def test_with_two_controllers_on_the_domain_the_plant_applies_only_the_named_one(ros_available, ros_domain,
-                                                                                  tmp_path):
-    """The PID commands (the plant's authority_controller); the MPC, up on the same domain before
-    the run and signing with a key of its own, answers every NARX state on /sfc/setpoint too.
-    Every applied setpoint is the PID's; the MPC's are refused and raise the authority alarm,
-    which rejects the run."""
-    from sfc_contract.authority import fresh_key_file
-    from sfc_experiments import RunRequest, run_experiment
-    from sfc_ros.launcher import Graph
-
-    out = tmp_path / "bag"
-    key = fresh_key_file(str(tmp_path / "mpc.key"))
-    with Graph(ros_domain, str(tmp_path / "second")) as graph:
-        mpc = graph.start("mpc", "sfc_mpc_node", "mpc_node", {"authority_key_file": key, "deadline_s": 0.0,
-                                                              "horizon": 5},
-                          params_files=[str(ROOT / "sfc_bringup" / "config" / "mpc.yaml")], hold_signals=True)
-        deadline = time.monotonic() + 120
-        while "mpc ready" not in mpc.output() and mpc.alive() and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert "mpc ready" in mpc.output(), mpc.output()[-2000:]
-        result = run_experiment(RunRequest(controller="pid", control_steps=30, out=str(out), domain_id=ros_domain,
-                                           quiet=True))
-        log = mpc.output()
-    assert "setpoints signed as controller_id 'sfc_mpc_node'" in log, log[-2000:]
-    from sfc_bags.reader import open_bag
-
-    applied = _by_step(out, "/sfc/plant/applied_setpoint")
-    assert len(applied) >= 33 and {a.controller_id for a in applied.values()} == {"sfc_pid"}
-
-    senders = [m.controller_id for _, m in open_bag(out).decoded(["/sfc/setpoint"])]
-    assert senders.count("sfc_mpc_node") >= 1 and senders.count("sfc_pid") >= len(applied), senders
+    assert result.kpis["fallbacks"] >= len(want) and result.kpis["deadline_passed_steps"] >= 2
+    # the second controller: refused, every applied setpoint the named one's, the alarm raised
+    assert {a.controller_id for a in applied.values()} == {"faulty_controller"} and len(applied) >= 19
+    senders = [m.controller_id for _, m in open_bag(result.bag).decoded(["/sfc/setpoint"])]
+    assert senders.count("sfc_mpc_node") >= 5, senders
     plant_log = (Path(result.logs) / "plant.log").read_text()
     assert "unknown_controller" in plant_log and "controller_id 'sfc_mpc_node'" in plant_log, plant_log[-2000:]
-    assert not any(a.held for a in applied.values())
     assert not result.verdict.ok
     assert any("unknown_controller" in line for line in result.verdict.alarms), result.verdict.alarms
 
