@@ -221,7 +221,9 @@ def test_a_misbehaving_controller_gets_marked_fallbacks_and_a_second_controller_
     plant_log = (Path(result.logs) / "plant.log").read_text()
     assert "unknown_controller" in plant_log and "controller_id 'sfc_mpc_node'" in plant_log, plant_log[-2000:]
     assert not result.verdict.ok
-    assert any("unknown_controller" in line for line in result.verdict.alarms), result.verdict.alarms
+    # the alarm's first report is the graph check (a second writer on /sfc/setpoint) or a refused setpoint
+    assert any("command authority" in line and ("unknown_controller" in line or "sfc_mpc_node" in line)
+               for line in result.verdict.alarms), result.verdict.alarms
 
 
 @pytest.mark.ros

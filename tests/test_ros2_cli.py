@@ -703,6 +703,11 @@ def test_ros2_node_list_and_node_info(live):
         assert f"{node}/get_parameters" in info.get("Service Servers", {}), (node, p.stdout)
 
 
+#: the lines ``ros2 topic echo`` prints between messages when its reader lost one (its "A message
+#: was lost!!!" notice, whose last line ends in its own "---")
+ECHO_LOST_NOTICE = ("A message was lost", "\ttotal count")
+
+
 def test_ros2_topic_echo_and_hz_of_the_outlet(live):
     """``ros2 topic echo`` prints the outlet measurements as the plant publishes them (steps
     increasing, the six outputs, the stamp on sim time), ``ros2 topic hz`` measures a rate."""
@@ -718,6 +723,8 @@ def test_ros2_topic_echo_and_hz_of_the_outlet(live):
         while len(docs) < 3:
             line = echo.stdout.readline()
             assert line, (text, echo.stderr.read() if echo.poll() is not None else "")
+            if line.startswith(ECHO_LOST_NOTICE):
+                continue              # echo's own notice (best effort when it started before the plant)
             if line.strip() == "---":
                 docs.append(yaml.safe_load(text))
                 text = ""
