@@ -113,6 +113,32 @@ def test_run_requests_with_a_controller_that_cannot_run_are_refused_up_front(tmp
             check_request(RunRequest(out=str(tmp_path / "bag"), **changes))
 
 
+@pytest.mark.ros
+def test_a_controller_parameter_file_its_node_refuses_is_exit_2_before_anything_starts(ros_available, tmp_path):
+    """`sfc run --controller pid --controller-params F`: a misspelt name (with the nearest one), a
+    node key that is not the controller's node, a value outside its range are the node's own one
+    line, exit 2, and neither the bag nor its logs directory is created; the node is built once,
+    alone, to find that out. A file it takes passes the same check."""
+    from sfc_experiments.api import check_controller_node
+
+    for body, match in (("sfc_pid:\n  ros__parameters:\n    kp_m3s_per_mm: 0.03\n",
+                         "unknown parameter 'kp_m3s_per_mm' (did you mean 'kp_m3s_per_m'?)"),
+                        ("sfc_pidd:\n  ros__parameters:\n    kp_m3s_per_m: 0.03\n",
+                         "node key 'sfc_pidd' applies to no node (did you mean 'sfc_pid'?)"),
+                        ("sfc_pid:\n  ros__parameters:\n    kp_m3s_per_m: 100.0\n", "out of range")):
+        params = tmp_path / "ctl.yaml"
+        params.write_text(body)
+        out = tmp_path / "bag"
+        proc = subprocess.run([SFC, "run", "--controller", "pid", "--controller-params", str(params), "--steps", "5",
+                               "--out", str(out)], capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 2, proc.stdout[-2000:] + proc.stderr[-2000:]
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and match in lines[0] and "--controller-params" in lines[0], proc.stderr
+        assert not out.exists() and not Path(str(out) + ".logs").exists()
+    params.write_text("sfc_pid:\n  ros__parameters:\n    kp_m3s_per_m: 0.03\n")
+    check_controller_node("pid", str(params))
+
+
 # ------------------------------------------------------------------------------ sfc new-controller
 def test_new_controller_writes_the_example_under_a_new_name(tmp_path):
     from sfc_cli.new_controller import write_package

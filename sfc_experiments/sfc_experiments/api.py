@@ -117,7 +117,9 @@ def out_of(request: RunRequest, scenario: Scenario) -> str:
 def check_controller(request: RunRequest) -> None:
     """ConfigError for a ``--controller`` that cannot run: not a name or PACKAGE/EXECUTABLE, with
     --open-loop or the in-process runner, not installed (its executable not on AMENT_PREFIX_PATH),
-    a parameter file that is missing or malformed."""
+    a parameter file that is missing or malformed, or one its node refuses (a misspelt name, a
+    value out of range, a node key that is not its name: the node is built once with it, alone
+    and unseen, before anything of the run starts; :func:`check_controller_node`)."""
     from sfc_contract.graph import controller_target
     from sfc_ros.launcher import executable
 
@@ -144,6 +146,55 @@ def check_controller(request: RunRequest) -> None:
             load_parameter_file(request.controller_params_file)
         except ValueError as exc:
             raise ConfigError(f"--controller-params: {exc}") from None
+        check_controller_node(request.controller, request.controller_params_file)
+
+
+#: (package, executable, its mtime, parameter file, its mtime) -> the check's error ('' = none):
+#: a sweep checks its runs up front and each run again, one build of the node is enough
+_checked_controllers: dict = {}
+#: the longest a controller's node may take to build itself for the check [s]; one that takes longer
+#: (a node not built on sfc_ros.run, which spins instead of stopping) is not checked, it runs
+CHECK_TIMEOUT_S = 30.0
+
+
+def check_controller_node(controller: str, params_file: str = "") -> None:
+    """ConfigError when the node of ``controller`` (its package's executable, under the node name the
+    plant authorises) cannot be built with ``params_file``: its own one-line error (an unknown
+    parameter with the nearest name, a value out of range, a node key that applies to no node),
+    or the end of its output when it fails otherwise (an import error of the package). A node
+    still running after CHECK_TIMEOUT_S passes unchecked (it does not know the check mode)."""
+    from sfc_contract.graph import controller_target
+    from sfc_ros.launcher import check_node_parameters, executable
+
+    package, exe, node_name = controller_target(controller)
+    path = executable(package, exe)
+    key = (package, exe, _mtime(path), os.path.abspath(params_file) if params_file else "",
+           _mtime(params_file) if params_file else 0)
+    if key not in _checked_controllers:
+        try:
+            rc, err = check_node_parameters(package, exe, params_files=[params_file] if params_file else [],
+                                            node_name=node_name, timeout_s=CHECK_TIMEOUT_S)
+        except TimeoutError:
+            rc, err = 0, ""
+        lines = [ln.strip() for ln in err.splitlines() if ln.strip()]
+        if rc == 0:
+            problem = ""
+        else:
+            refused = [ln for ln in lines if "configuration error" in ln or ln.startswith(f"{node_name}: ")]
+            problem = refused[0] if rc == 2 and refused else (f"its node did not start (exit {rc}): "
+                                                             + (lines[-1] if lines else "no output"))
+        _checked_controllers[key] = problem
+    problem = _checked_controllers[key]
+    if problem:
+        where = f" with --controller-params {params_file}" if params_file else ""
+        raise ConfigError(f"--controller {controller}{where}: {problem}")
+
+
+def _mtime(path: str) -> int:
+    try:
+        return os.stat(path).st_mtime_ns
+    except OSError:
+        return 0
 
 
 def check_request(request: RunRequest, scenario: Optional[Scenario] = None) -> None:

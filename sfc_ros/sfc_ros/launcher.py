@@ -22,7 +22,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping, Optional, Sequence
+from typing import Mapping, Optional, Sequence, Tuple
 
 #: the domain IDs handed out by :func:`allocate_domain` (tests, benchmarks, sweeps); ``sfc run``
 #: uses 91 unless told otherwise, outside this range
@@ -132,6 +132,28 @@ def ros_args(params: Mapping[str, object] = (), params_files: Sequence[str] = ()
             text = _yaml_value(value)
         out += ["-p", f"{key}:={text}"]
     return out
+
+
+def check_node_parameters(package: str, exe: str, params: Mapping[str, object] = (),
+                          params_files: Sequence[str] = (), node_name: str = "",
+                          timeout_s: float = 120.0) -> Tuple[int, str]:
+    """Build a node executable's node once with these parameters and tear it down without spinning
+    (sfc_ros.run.CHECK_ENV), discovery off, so nothing of it is seen on any domain: (its exit
+    code, its stderr). 0: the parameters are the node's; 2: a configuration error, one line
+    ``<name>: configuration error: ...``. ``node_name``: run as ``-r __node:=<name>`` (the
+    name a params file's node key must match). TimeoutError when it takes longer than ``timeout_s``."""
+    from sfc_ros.run import CHECK_ENV
+
+    args = ("--ros-args", "-r", f"__node:={node_name}") if node_name else ()
+    env = dict(os.environ, **{CHECK_ENV: "1", "ROS_AUTOMATIC_DISCOVERY_RANGE": "OFF", "PYTHONUNBUFFERED": "1"})
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    try:
+        p = subprocess.run(command(package, exe, params, params_files, args), env=env, text=True,
+                           stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                           timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        raise TimeoutError(f"{package}/{exe} took longer than {timeout_s:g} s to build its node") from None
+    return p.returncode, p.stderr
 
 
 def command(package: str, exe: str, params: Mapping[str, object] = (),

@@ -21,6 +21,11 @@ Before the node is destroyed, its reliable publishers wait (``ACK_WAIT_S`` in al
 subscribers have acknowledged every sample: a sample a subscriber (the recorder) is still
 recovering after a stall would be gone with the writer.
 
+With ``SFC_CHECK_PARAMETERS=1`` in its environment (:data:`CHECK_ENV`) a node is built, its
+parameters checked as above (an unknown name, a bad value: one line, exit 2), and torn down
+without spinning (exit 0): ``sfc run --controller`` checks a user's controller and its parameter
+file so before anything of the run starts (sfc_ros.launcher.check_node_parameters).
+
 :func:`guard_imports` covers the time before ``run_node`` (the node module's heavy imports).
 """
 from __future__ import annotations
@@ -53,6 +58,8 @@ USER_PARAMETER_ERRORS = (rclpy.exceptions.InvalidParameterException,
 #: three heartbeats, a margin for a subscriber behind a flood on a loaded machine (4 s before).
 #: Only a subscriber that does not acknowledge costs the wait.
 ACK_WAIT_S = 10.0
+#: the environment variable that makes a node executable only build and check itself (above)
+CHECK_ENV = "SFC_CHECK_PARAMETERS"
 
 
 class _Signals:
@@ -186,6 +193,9 @@ def _run(node_factory, name_for_errors: str, args=None, executor=None, *, signal
                 refuse_unknown_parameters(node, sys.argv if args is None else args)
                 lock_parameters(node)   # every parameter read-only at run time (docs/authority.md)
                 _say_restarted(node)
+                if os.environ.get(CHECK_ENV) == "1":   # built and checked: torn down, never spun
+                    print(f"{name_for_errors}: parameters checked ({CHECK_ENV}=1: not run)", file=sys.stderr)
+                    body = _checked_only
         except config_errors + USER_PARAMETER_ERRORS as exc:
             signals.phase = "teardown"
             if not signals.stop_requested:      # else: stopped while the node was being built
@@ -232,6 +242,10 @@ def _run(node_factory, name_for_errors: str, args=None, executor=None, *, signal
         signals.phase = "teardown"
         rc = _teardown(ex, node, on_exit, name_for_errors, error_prefix, run_errors, rc)
     return rc
+
+
+def _checked_only(node) -> int:
+    return 0
 
 
 def _say_restarted(node) -> None:
