@@ -51,7 +51,7 @@ START_ORDER = ("bridge", "recorder", "estimator", "mpc", "open_loop", "controlle
 NAMED_CONTROLLERS: Dict[str, Tuple[str, str, str]] = {
     "pid": ("sfc_pid_controller", "pid_controller", "sfc_pid"),
 }
-#: the MPC's surrogate kinds and the open loop are not --controller values (--model, --open-loop)
+#: the characters of a package's executable name (a package name may have '-' too)
 _NAME_OK = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_")
 
 

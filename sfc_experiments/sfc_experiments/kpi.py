@@ -35,6 +35,7 @@ from typing import Optional
 import numpy as np
 
 from sfc_contract import topics
+from sfc_contract.controller import BUSY, LATE
 
 DIAG = topics.MPC_DIAGNOSTICS
 OUTLET = topics.OUTLET
@@ -113,8 +114,7 @@ def applied_kpis(applied, first_step: int) -> dict:
 #: Ipopt stopped by its max_wall_time, which is the same deadline_s ("solver failed: <status>")
 #: and a user's controller whose compute() passed compute_deadline_s (sfc_contract.controller.LATE,
 #: BUSY: sfc_ros.controller), so that the verdict treats every controller's late answers alike
-DEADLINE_REASONS = ("deadline exceeded", "solver failed: Maximum_WallTime_Exceeded", "past the deadline",
-                    "previous compute still running")
+DEADLINE_REASONS = ("deadline exceeded", "solver failed: Maximum_WallTime_Exceeded", LATE, BUSY)
 #: (requested solver, the solver that answered instead): a solver fallback
 SOLVER_FALLBACK = ("sqp", "ipopt")
 

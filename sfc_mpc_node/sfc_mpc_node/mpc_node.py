@@ -33,9 +33,6 @@ try:
 except KeyboardInterrupt:  # pragma: no cover - timing dependent
     quiet_exit()
 
-#: kept for the modules that imported it from here
-_sim_time_given = controller.sim_time_given
-
 
 def _command(ans) -> Command:
     """The answerer's Answer as the base's Command (its own fallbacks keep their reason)."""

@@ -69,10 +69,6 @@ class OpenLoopNode(controller.ControllerNode):
             f"{self.cfg.horizon} steps, {self.mpc.n_variables} variables, objective {self.cfg.objective}, "
             f"built in {time.perf_counter() - t0:.2f} s")
 
-    @property
-    def feed_w(self):
-        return self.feed_w_cryst
-
     def state_of(self, msg):
         return ControllerState(step=int(msg.step), stamp_s=0.0, outputs={}, applied={}, w_cryst=float(msg.w_cryst),
                                valid=bool(msg.valid), reason=str(msg.reason), message=msg)
@@ -83,7 +79,7 @@ class OpenLoopNode(controller.ControllerNode):
             st = narx_state(step=msg.step, y_history=msg.y_history, u_history=msg.u_history,
                             w_cryst=msg.w_cryst, output_names=msg.output_names,
                             input_names=msg.input_names, lag=msg.lag, valid=msg.valid,
-                            reason=msg.reason, w_cryst_source=self.node_cfg.w_cryst_source, feed_w=self.feed_w)
+                            reason=msg.reason, w_cryst_source=self.node_cfg.w_cryst_source, feed_w=self.feed_w_cryst)
         except ValueError as exc:
             st = None
             self.get_logger().warn(f"bad NarxState at step {msg.step}: {exc}")

@@ -134,6 +134,11 @@ def ros_args(params: Mapping[str, object] = (), params_files: Sequence[str] = ()
     return out
 
 
+def remap_name_args(node_name: str) -> tuple:
+    """The arguments that run a node executable's node under ``node_name`` ('' = its own name)."""
+    return ("--ros-args", "-r", f"__node:={node_name}") if node_name else ()
+
+
 def check_node_parameters(package: str, exe: str, params: Mapping[str, object] = (),
                           params_files: Sequence[str] = (), node_name: str = "",
                           timeout_s: float = 120.0) -> Tuple[int, str]:
@@ -144,7 +149,7 @@ def check_node_parameters(package: str, exe: str, params: Mapping[str, object] =
     name a params file's node key must match). TimeoutError when it takes longer than ``timeout_s``."""
     from sfc_ros.run import CHECK_ENV
 
-    args = ("--ros-args", "-r", f"__node:={node_name}") if node_name else ()
+    args = remap_name_args(node_name)
     env = dict(os.environ, **{CHECK_ENV: "1", "ROS_AUTOMATIC_DISCOVERY_RANGE": "OFF", "PYTHONUNBUFFERED": "1"})
     env.pop("ROS_LOCALHOST_ONLY", None)
     try:
@@ -270,7 +275,7 @@ class Graph:
         (default its role). ``hold_signals``, ``env`` and ``prefix`` as for :meth:`start`
         (every sfc node handles held signals)."""
         # a user's controller runs under the graph's name for it (the controller_id the plant accepts)
-        args = ("--ros-args", "-r", f"__node:={node.name}") if getattr(node, "remap_name", False) else ()
+        args = remap_name_args(node.name if getattr(node, "remap_name", False) else "")
         return self.start(name or node.role, node.package, node.executable,
                           dict(node.parameters, **extra), params_files=node.params_files, args=args,
                           env=env, hold_signals=hold_signals, prefix=prefix)

@@ -57,10 +57,6 @@ class Responder(controller.ControllerNode):
         self.q_change = [float(self.declare_parameter(n, math.nan, d).value) for n in (
             "change_q_pm_m3s", "change_q_air_m3s", "change_q_tm_m3s")]
 
-    @property
-    def answered(self) -> int:
-        return self.answers
-
     def state_of(self, msg):
         return ControllerState.from_outputs(msg.step, 0.0, {}, message=msg)
 
