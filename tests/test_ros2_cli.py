@@ -282,12 +282,20 @@ def test_ros2_launch_with_controller_pid_runs_it_in_the_mpcs_place(ros2_cli, ros
 # --- launch_ros' parameter files: what the nodes' pre-check reads (tests/test_params_files.py) ---
 
 CAPTURE = """#!/bin/sh
-# a launch prefix: keeps a copy of the node's --params-file files, runs nothing
+# a launch prefix: keeps a copy of the node's --params-file files, runs nothing. The plant's exit
+# ends the launch (its shutdown stops the others): the plant's copy waits (up to 60 s) until the
+# nodes named in CAPTURE_WAIT_FOR have made theirs, each of which leaves a mark in CAPTURE_DIR.done
 exe=probe; case "$1" in --*) ;; *) exe="$(basename "$1")"; shift;; esac; n=0; prev=""
 for a in "$@"; do
   if [ "$prev" = "--params-file" ]; then n=$((n+1)); cp "$a" "$CAPTURE_DIR/$exe.$n.yaml"; fi
   prev="$a"
 done
+mkdir -p "$CAPTURE_DIR.done" && touch "$CAPTURE_DIR.done/$exe"
+if [ "$exe" = plant_node ]; then
+  for w in $CAPTURE_WAIT_FOR; do
+    i=0; while [ ! -e "$CAPTURE_DIR.done/$w" ] && [ $i -lt 600 ]; do sleep 0.1; i=$((i+1)); done
+  done
+fi
 """
 ALL_TYPES_LAUNCH = """
 from launch import LaunchDescription
@@ -373,13 +381,14 @@ def test_launch_file_gives_each_node_its_file_then_its_values_from_the_run_log(r
     from sfc_ros.run import params_file_problem
 
     env, capture, out, logs = _capture_env(ros2_cli, tmp_path)
+    record, live = (arguments.get(k, d).lower() in ("true", "1") for k, d in (("record", "true"), ("live", "false")))
+    exes = {"plant": "plant_node", "estimator": "estimator_node", "mpc": "mpc_node",
+            **({"recorder": "recorder_node"} if record else {}), **({"bridge": "bridge_node"} if live else {})}
+    env["CAPTURE_WAIT_FOR"] = " ".join(e for r, e in exes.items() if r != "plant")
     p = ros2(env, ros_domain, "launch", "sfc_bringup", "sfc_closed_loop.launch.py",
              *[f"{k}:={v}" for k, v in arguments.items()], "--launch-prefix", capture, timeout=300)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     run = _run_dir(logs)
-    record, live = (arguments.get(k, d).lower() in ("true", "1") for k, d in (("record", "true"), ("live", "false")))
-    exes = {"plant": "plant_node", "estimator": "estimator_node", "mpc": "mpc_node",
-            **({"recorder": "recorder_node"} if record else {}), **({"bridge": "bridge_node"} if live else {})}
     assert sorted(f.name for f in out.iterdir()) == sorted(
         [f"{e}.{n}.yaml" for r, e in exes.items() for n in ((1,) if r == "bridge" else (1, 2))])
     assert sorted(f.name for f in run.iterdir()) == sorted(f"{r}.yaml" for r in exes)   # no keys/ left
